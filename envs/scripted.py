@@ -1,0 +1,86 @@
+"""Scripted Fetch controllers: pure JAX policies ``(obs, goal) -> action`` on one example.
+
+They read the phase of the task from the observation alone (no memory), so they can
+replay any episode from its initial state inside the graph: test oracles, and a
+fallback demonstrator (``--expert scripted``). Observation layout: fetch.py ``_obs``.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+STEP = 0.05  # metres of mocap motion per unit action (fetch_env.py:92)
+
+
+def _move(grip, target, gain=1.0):
+    return jnp.clip(gain * (target - grip) / STEP, -1.0, 1.0)
+
+
+def reach(obs, goal):
+    return jnp.concatenate([_move(obs[:3], goal), jnp.zeros(1)])
+
+
+def _push_like(obs, goal, behind=0.06, hover=0.08, speed=1.0):
+    grip, obj = obs[:3], obs[3:6]
+    d = goal[:2] - obj[:2]
+    u = d / (jnp.linalg.norm(d) + 1e-6)
+    pre = obj[:2] - behind * u  # where the gripper stands to push the object goalwards
+    off = grip[:2] - pre
+    along = jnp.dot(grip[:2] - obj[:2], u)  # < 0: behind the object
+    lateral = jnp.linalg.norm((grip[:2] - obj[:2]) - along * u)
+    low = obj[2]
+    aligned = (lateral < 0.015) & (along < -0.02) & (grip[2] < low + 0.02)
+    far = jnp.linalg.norm(off) > 0.015
+    # not aligned: rise clear of the object, fly over the pre-push point, go down
+    high = grip[2] > low + 0.6 * hover
+    fly = jnp.concatenate([jnp.where(high, pre, grip[:2]), (low + hover)[None]])
+    down = jnp.concatenate([pre, low[None]])
+    approach = jnp.where(far, fly, down)
+    # aligned: push through the object towards the goal at table height
+    push = jnp.concatenate([goal[:2] - 0.9 * behind * u, low[None]])
+    target = jnp.where(aligned, push, approach)
+    mv = jnp.where(aligned, _move(grip, target, gain=0.5) * speed, _move(grip, target))
+    return jnp.concatenate([mv, jnp.zeros(1)])
+
+
+def push(obs, goal):
+    return _push_like(obs, goal)
+
+
+def slide(obs, goal, mu_g=0.1 * 9.81):
+    """Hit the puck so that friction stops it at the goal: v = sqrt(2 mu g D) (Slide's
+    table and puck have friction 0.1), pushing at that speed until it runs ahead."""
+    grip, obj = obs[:3], obs[3:6]
+    d = goal[:2] - obj[:2]
+    dist = jnp.linalg.norm(d)
+    u = d / (dist + 1e-6)
+    v = jnp.sqrt(2.0 * mu_g * dist) * 0.04 / STEP  # m/s → action units per 0.04 s step
+    base = _push_like(obs, goal, behind=0.05)
+    along = jnp.dot(grip[:2] - obj[:2], u)
+    lateral = jnp.linalg.norm((grip[:2] - obj[:2]) - along * u)
+    aligned = (lateral < 0.015) & (along < -0.02) & (grip[2] < obj[2] + 0.02)
+    hit = jnp.concatenate([jnp.clip(v, 0.0, 1.0) * u, _move(grip[2:], obj[2:]), jnp.zeros(1)])
+    return jnp.where(aligned, hit, base)
+
+
+def pick_place(obs, goal):
+    grip, obj, rel, fingers = obs[:3], obs[3:6], obs[6:9], obs[9:11]
+    width = fingers.sum()
+    held = jnp.linalg.norm(rel) < 0.02  # object between the fingers
+    xy_ok = jnp.linalg.norm(rel[:2]) < 0.01
+    # phase 1: over the object, open; phase 2: down to it, open; 3: close; 4: carry
+    hover = jnp.concatenate([obj[:2], (obj[2] + 0.06)[None]])
+    target = jnp.where(xy_ok, obj, hover)
+    approach = jnp.concatenate([_move(grip, target), jnp.ones(1)])
+    closing = jnp.concatenate([jnp.zeros(3), -jnp.ones(1)])
+    carry = jnp.concatenate([_move(grip, goal + (grip - obj)), -jnp.ones(1)])
+    return jnp.where(held, jnp.where(width > 0.06, closing, carry), approach)
+
+
+CONTROLLERS = {"fetch_reach": reach, "fetch_push": push, "fetch_pick_place": pick_place, "fetch_slide": slide}
+
+
+def controller(task: str):
+    if task not in CONTROLLERS:
+        raise ValueError(f"no scripted controller for {task!r}; available: {', '.join(CONTROLLERS)}")
+    return CONTROLLERS[task]
