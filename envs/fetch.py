@@ -103,7 +103,8 @@ class Setup:
     height_offset: float
 
 
-def run_setup(m: mujoco.MjModel, task: FetchTask) -> Setup:
+def _settle(m: mujoco.MjModel, task: FetchTask) -> mujoco.MjData:
+    """The reference's ``_env_setup``: initial joints, mocap to the start pose, 10 steps."""
     d = mujoco.MjData(m)
     for name, value in task.initial_qpos.items():
         a = qpos_adr(m, name)
@@ -115,8 +116,22 @@ def run_setup(m: mujoco.MjModel, task: FetchTask) -> Setup:
     d.mocap_quat[0] = [1.0, 0.0, 1.0, 0.0]
     for _ in range(10):
         mujoco.mj_step(m, d, nstep=task.n_substeps)
-    initial_gripper_xpos = d.site("robot0:grip").xpos.copy()
-    height_offset = float(d.site("object0").xpos[2]) if task.has_object else 0.0
+    return d
+
+
+def run_setup(m: mujoco.MjModel, task: FetchTask, model: Model = "reference") -> Setup:
+    ref_m = m if model == "reference" else build_model(task, "reference")
+    ref_d = _settle(ref_m, task)
+    initial_gripper_xpos = ref_d.site("robot0:grip").xpos.copy()
+    height_offset = float(ref_d.site("object0").xpos[2]) if task.has_object else 0.0
+    if model == "reference":
+        d = ref_d
+    else:
+        from goaljax.envs.fetch_pruned import map_settled_state
+
+        d = mujoco.MjData(m)
+        joints = FINGERS + ((OBJ_JOINT,) if task.has_object else ())
+        map_settled_state(ref_m, ref_d, m, d, joints)
     t0, q0, v0 = d.time, d.qpos.copy(), d.qvel.copy()
     # _reset_sim (fetch_env.py:375-402): mj_resetData, restore time/qpos/qvel.
     mujoco.mj_resetData(m, d)
@@ -135,7 +150,7 @@ class FetchEnv(GoalEnv):
         self.model = model
         task = self.task
         self.mj_model = build_model(task, model)
-        self.setup = run_setup(self.mj_model, task)
+        self.setup = run_setup(self.mj_model, task, model)
         m = self.mj_model
         sites = ("robot0:grip", "object0") if task.has_object else ("robot0:grip",)
         self.spec = PhysicsSpec(
