@@ -30,6 +30,7 @@ ROBOT_ROOT = "robot0:base_link"
 SOLVER_ITERATIONS = 20
 SOLVER_LS_ITERATIONS = 10
 _TMP = "pruned__"
+CYLINDER_SIDES = 20  # MJX warns above 20 vertices per face
 
 
 def prune(spec: mujoco.MjSpec) -> None:
@@ -56,8 +57,33 @@ def prune(spec: mujoco.MjSpec) -> None:
     for g in spec.geoms:
         if g.type == mujoco.mjtGeom.mjGEOM_MESH:
             g.contype, g.conaffinity = 0, 0
+    for g in spec.geoms:
+        if g.type == mujoco.mjtGeom.mjGEOM_CYLINDER:
+            _cylinder_to_mesh(spec, g)
     spec.option.iterations = SOLVER_ITERATIONS
     spec.option.ls_iterations = SOLVER_LS_ITERATIONS
+
+
+def _cylinder_to_mesh(spec: mujoco.MjSpec, g) -> None:
+    """MJX has no cylinder–box collision: a 20-sided convex prism of the same radius,
+    height, mass and inertia stands in (Slide's puck). Mesh pairs with a margin are not
+    implemented in MJX either, so geoms that can touch it get margin 0 (the fingers'
+    is 0.001 in the reference)."""
+    r, h = g.size[0], g.size[1]
+    ang = np.linspace(0.0, 2 * np.pi, CYLINDER_SIDES, endpoint=False)
+    ring = np.stack([r * np.cos(ang), r * np.sin(ang)], -1)
+    verts = np.concatenate([np.c_[ring, np.full(len(ang), -h)], np.c_[ring, np.full(len(ang), h)]])
+    mesh = spec.add_mesh(name=g.name + "_prism", uservert=verts.ravel().tolist())
+    body = g.parent
+    mass = g.mass
+    body.mass = mass  # solid cylinder inertia, as the reference computes from the geom
+    body.inertia = [mass * (3 * r * r + 4 * h * h) / 12] * 2 + [mass * r * r / 2]
+    body.ipos, body.explicitinertial = g.pos, True
+    g.type, g.meshname = mujoco.mjtGeom.mjGEOM_MESH, mesh.name
+    g.contype = g.conaffinity = 1
+    for other in spec.geoms:
+        if other.contype or other.conaffinity:
+            other.margin = 0.0
 
 
 def map_settled_state(ref_m, ref_d, m, d, joints) -> None:
