@@ -30,7 +30,7 @@ ROBOT_ROOT = "robot0:base_link"
 SOLVER_ITERATIONS = 20
 SOLVER_LS_ITERATIONS = 10
 _TMP = "pruned__"
-CYLINDER_SIDES = 20  # MJX warns above 20 vertices per face
+CYLINDER_SIDES = 16  # 20 and 32 let the resting puck tilt and creep in MJX; 12-16 did not
 
 
 def prune(spec: mujoco.MjSpec) -> None:
@@ -65,13 +65,15 @@ def prune(spec: mujoco.MjSpec) -> None:
 
 
 def _cylinder_to_mesh(spec: mujoco.MjSpec, g) -> None:
-    """MJX has no cylinder–box collision: a 20-sided convex prism of the same radius,
+    """MJX has no cylinder–box collision: a 16-sided convex prism of the cylinder's area,
     height, mass and inertia stands in (Slide's puck). Mesh pairs with a margin are not
     implemented in MJX either, so geoms that can touch it get margin 0 (the fingers'
     is 0.001 in the reference)."""
     r, h = g.size[0], g.size[1]
-    ang = np.linspace(0.0, 2 * np.pi, CYLINDER_SIDES, endpoint=False)
-    ring = np.stack([r * np.cos(ang), r * np.sin(ang)], -1)
+    n = CYLINDER_SIDES
+    rv = r * np.sqrt(2 * np.pi / (n * np.sin(2 * np.pi / n)))  # polygon area = pi r^2
+    ang = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    ring = np.stack([rv * np.cos(ang), rv * np.sin(ang)], -1)
     verts = np.concatenate([np.c_[ring, np.full(len(ang), -h)], np.c_[ring, np.full(len(ang), h)]])
     mesh = spec.add_mesh(name=g.name + "_prism", uservert=verts.ravel().tolist())
     body = g.parent

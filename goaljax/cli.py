@@ -1,0 +1,40 @@
+"""argparse generated from the config dataclasses (one flag per field, defaults in --help)."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import typing
+
+from goaljax.config import Config, DDPGConfig, EnvConfig, RunConfig
+
+SECTIONS = (("env", EnvConfig), ("ddpg", DDPGConfig), ("run", RunConfig))
+
+
+def build_parser(prog: str = "python -m goaljax.train") -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=prog, formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                                description="Train DDPG+HER (and, soon, GoAL) on a goaljax task.")
+    for section, cls in SECTIONS:
+        g = p.add_argument_group(section)
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            t = hints[f.name]
+            base = [a for a in typing.get_args(t) if a is not type(None)]
+            kind = base[0] if base else t
+            kw = {"default": f.default, "help": f.metadata["help"], "dest": f"{section}.{f.name}"}
+            if kind is bool:
+                g.add_argument(f"--{f.name}", action=argparse.BooleanOptionalAction, **kw)
+            else:
+                g.add_argument(f"--{f.name}", type=kind, metavar=kind.__name__.upper(), **kw)
+    return p
+
+
+def parse(argv=None) -> tuple[Config, set[str]]:
+    """Config from the command line, and the names of the flags given explicitly."""
+    p = build_parser()
+    ns = p.parse_args(argv)
+    given = {a.split("=")[0][2:] for a in (argv or []) if a.startswith("--")}
+    parts = {}
+    for section, cls in SECTIONS:
+        parts[section] = cls(**{f.name: getattr(ns, f"{section}.{f.name}") for f in dataclasses.fields(cls)})
+    return Config(**parts), given

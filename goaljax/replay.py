@@ -1,0 +1,81 @@
+"""Episode replay buffer as pure functions over a fixed-capacity pytree, and HER sampling.
+
+Whole episodes are stored (obs and achieved goals at t = 0..H, the desired goal, the
+H actions), each leaf with its own dtype. Transitions are drawn at sample time with
+HER's "future" strategy (Andrychowicz et al. 2017; baselines her_sampler.py): with
+probability ``future_p`` the goal is replaced by the achieved goal at a uniformly
+drawn later step t' ∈ {t+1, ..., H} of the same episode, and the reward is recomputed
+with the env's ``compute_reward``.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+@struct.dataclass
+class Episodes:
+    obs: jax.Array  # (..., H+1, obs_size)
+    ag: jax.Array  # (..., H+1, goal_size)
+    g: jax.Array  # (..., goal_size)
+    u: jax.Array  # (..., H, action_size)
+
+
+@struct.dataclass
+class Buffer:
+    data: Episodes  # leading axis: capacity
+    size: jax.Array  # () int32, episodes stored
+    ptr: jax.Array  # () int32, next slot
+
+
+class Transition(NamedTuple):
+    o: jax.Array
+    o2: jax.Array
+    ag: jax.Array  # achieved goal after the action (ag at t+1)
+    g: jax.Array
+    u: jax.Array
+    r: jax.Array
+
+
+def init(capacity: int, horizon: int, obs_size: int, goal_size: int, action_size: int) -> Buffer:
+    z = lambda *s: jnp.zeros((capacity, *s), jnp.float32)
+    data = Episodes(z(horizon + 1, obs_size), z(horizon + 1, goal_size), z(goal_size), z(horizon, action_size))
+    return Buffer(data, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+
+
+def add(buf: Buffer, eps: Episodes) -> Buffer:
+    cap = buf.data.g.shape[0]
+    n = eps.g.shape[0]
+    if n > cap:
+        raise ValueError(f"adding {n} episodes to a buffer of capacity {cap}")
+    for a, b in zip(jax.tree.leaves(buf.data), jax.tree.leaves(eps)):
+        if a.shape[1:] != b.shape[1:] or a.dtype != b.dtype:
+            raise ValueError(f"episode leaf {b.shape}/{b.dtype} does not fit buffer leaf {a.shape}/{a.dtype}")
+    idx = (buf.ptr + jnp.arange(n)) % cap
+    data = jax.tree.map(lambda a, b: a.at[idx].set(b), buf.data, eps)
+    return Buffer(data, jnp.minimum(buf.size + n, cap), (buf.ptr + n) % cap)
+
+
+def sample_transition(buf: Buffer, key: jax.Array, future_p: float,
+                      compute_reward: Callable) -> Transition:
+    """One transition (single example; vmap over keys for a batch)."""
+    horizon = buf.data.u.shape[1]
+    k_ep, k_t, k_her, k_fut = jax.random.split(key, 4)
+    ep = jax.random.randint(k_ep, (), 0, jnp.maximum(buf.size, 1))
+    t = jax.random.randint(k_t, (), 0, horizon)
+    d = jax.tree.map(lambda x: x[ep], buf.data)
+    # t' = t + 1 + floor(U · (H − t)) ∈ {t+1, ..., H}
+    future_t = t + 1 + jnp.floor(jax.random.uniform(k_fut) * (horizon - t)).astype(jnp.int32)
+    relabel = jax.random.uniform(k_her) < future_p
+    g = jnp.where(relabel, d.ag[future_t], d.g)
+    ag2 = d.ag[t + 1]
+    return Transition(d.obs[t], d.obs[t + 1], ag2, g, d.u[t], compute_reward(ag2, g))
+
+
+def sample(buf: Buffer, key: jax.Array, batch_size: int, future_p: float, compute_reward) -> Transition:
+    keys = jax.random.split(key, batch_size)
+    return jax.vmap(lambda k: sample_transition(buf, k, future_p, compute_reward))(keys)

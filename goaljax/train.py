@@ -1,0 +1,215 @@
+"""``python -m goaljax.train``: run the compiled trainer in chunks, log, evaluate, checkpoint.
+
+Each chunk is ``eval_every`` iterations plus an evaluation, all in one jitted call of
+``vmap(trainer.chunk)`` over seeds. Between chunks the host writes ``metrics.jsonl``
+(one line per seed per evaluation), TensorBoard scalars and, every
+``checkpoint_every`` chunks, an orbax checkpoint of the whole carry (atomic: orbax
+writes to a temporary directory and renames it). ``--resume DIR`` restores the last
+checkpoint and continues; the metrics equal those of an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+
+from goaljax.config import Config, ConfigError, validate
+
+CONFIG = "config.json"
+METRICS = "metrics.jsonl"
+CKPT = "checkpoints"
+
+
+class RunError(RuntimeError):
+    pass
+
+
+# ----- argument handling, all before anything is compiled --------------------------------
+def resolve(argv=None) -> Config:
+    from goaljax.cli import parse
+
+    cfg, given = parse(argv)
+    r = cfg.run
+    if r.resume is not None:
+        d = r.resume
+        path = os.path.join(d, CONFIG)
+        if not os.path.isfile(path):
+            raise ConfigError(f"--resume {d}: no {CONFIG} there (not a goaljax run directory)")
+        try:
+            saved = Config.from_dict(json.load(open(path)))
+        except (ValueError, TypeError, KeyError) as e:
+            raise ConfigError(f"--resume {d}: {CONFIG} is unreadable or corrupt ({type(e).__name__})")
+        if latest_checkpoint(d) is None:
+            raise ConfigError(f"--resume {d}: no checkpoint in {os.path.join(d, CKPT)}")
+        run = dataclasses.replace(saved.run, resume=d, logdir=d)
+        if "total_env_steps" in given:  # the one setting a resumed run may extend
+            run = dataclasses.replace(run, total_env_steps=r.total_env_steps)
+        cfg = dataclasses.replace(saved, run=run)
+    validate(cfg)
+    if cfg.run.logdir is None:
+        cfg = dataclasses.replace(cfg, run=dataclasses.replace(
+            cfg.run, logdir=os.path.join("runs", f"{cfg.env.task}-{cfg.run.algo}-{cfg.run.seed}")))
+    check_logdir(cfg)
+    return cfg
+
+
+def check_logdir(cfg: Config) -> None:
+    d = cfg.run.logdir
+    if cfg.run.resume is None and os.path.exists(os.path.join(d, METRICS)):
+        raise ConfigError(f"--logdir {d} already holds a run; pass --resume {d} or another --logdir")
+    try:
+        os.makedirs(d, exist_ok=True)
+        probe = os.path.join(d, ".write_probe")
+        with open(probe, "w") as f:
+            f.write("ok")
+        os.remove(probe)
+    except OSError as e:
+        raise ConfigError(f"--logdir {d} is not writable ({e.strerror})")
+
+
+def latest_checkpoint(d: str):
+    ck = os.path.join(d, CKPT)
+    if not os.path.isdir(ck):
+        return None
+    steps = [int(n) for n in os.listdir(ck) if n.isdigit()]
+    return max(steps) if steps else None
+
+
+# ----- the run ---------------------------------------------------------------------------
+class Progress:
+    def __init__(self, total: int, num_seeds: int):
+        self.total, self.num_seeds, self.t0 = total, num_seeds, time.time()
+        self.tty = sys.stderr.isatty()
+
+    def __call__(self, steps: int, start_steps: int, success: float, done: bool = False):
+        el = time.time() - self.t0
+        rate = (steps - start_steps) * self.num_seeds / max(el, 1e-9)
+        eta = (self.total - steps) * self.num_seeds / max(rate, 1e-9)
+        width = 30
+        fill = int(width * steps / self.total)
+        line = (f"[{'#' * fill}{'.' * (width - fill)}] {steps:,}/{self.total:,} env steps/seed  "
+                f"{rate:,.0f} steps/s  success {success:.3f}  ETA {eta / 60:.1f} min")
+        end = "\n" if (done or not self.tty) else ""
+        print(("\r" if self.tty else "") + line, end=end, file=sys.stderr, flush=True)
+
+
+def run(cfg: Config) -> int:
+    import jax
+    import numpy as np
+    import orbax.checkpoint as ocp
+
+    from goaljax.envs import make
+    from goaljax.trainer import make_trainer
+
+    e, r = cfg.env, cfg.run
+    env = make(e.task, e.physics, model=e.model, num_threads=e.num_threads)
+    tr = make_trainer(cfg, env)
+    per_iter = e.num_envs * env.episode_length
+    n_chunks = math.ceil(math.ceil(r.total_env_steps / per_iter) / r.eval_every)
+    total = n_chunks * r.eval_every * per_iter
+    seeds = list(range(r.seed, r.seed + r.num_seeds))
+    keys = jax.numpy.stack([jax.random.PRNGKey(s) for s in seeds])
+
+    d = r.logdir
+    meta = {"task": e.task, "physics": env.physics, "model": env.model, "jax": jax.__version__}
+    mngr = ocp.CheckpointManager(os.path.abspath(os.path.join(d, CKPT)),
+                                 options=ocp.CheckpointManagerOptions(max_to_keep=r.keep_checkpoints, create=True))
+    init = jax.vmap(tr.init)
+    chunk = jax.jit(jax.vmap(tr.chunk))
+    start_chunk, wall0 = 0, 0.0
+    if r.resume is not None:
+        step = mngr.latest_step()
+        # shapes from tracing only: a bad checkpoint fails here, before anything compiles
+        abstract = jax.eval_shape(init, keys)
+        try:
+            restored = mngr.restore(step, args=ocp.args.Composite(
+                carry=ocp.args.StandardRestore(abstract), host=ocp.args.JsonRestore()))
+        except Exception as ex:  # noqa: BLE001 - report any orbax/IO failure in one line
+            msg = (str(ex).splitlines() or [""])[0][:200]
+            print(f"error: --resume {d}: checkpoint {step} is unreadable ({type(ex).__name__}: {msg})",
+                  file=sys.stderr)
+            return 2
+        carry, host = restored["carry"], restored["host"]
+        start_chunk, wall0 = int(host["chunk"]), float(host["wall_s"])
+        if start_chunk >= n_chunks:
+            print(f"{d}: already at {start_chunk * r.eval_every * per_iter:,} env steps/seed; "
+                  "pass a larger --total_env_steps to continue", file=sys.stderr)
+            return 0
+        _truncate_metrics(os.path.join(d, METRICS), start_chunk)
+        print(f"resumed {d} at chunk {start_chunk} ({start_chunk * r.eval_every * per_iter:,} env steps/seed)",
+              file=sys.stderr)
+    else:
+        carry = jax.jit(init)(keys)
+    tmp = os.path.join(d, CONFIG + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump({**cfg.to_dict(), "resolved": meta}, f, indent=2)
+    os.replace(tmp, os.path.join(d, CONFIG))
+    try:
+        from tensorboardX import SummaryWriter
+
+        tb = SummaryWriter(os.path.join(d, "tb"))
+    except ImportError:  # pragma: no cover - tensorboardX is a dependency
+        tb = None
+    progress = Progress(total, len(seeds))
+    start_steps = start_chunk * r.eval_every * per_iter
+    t0 = time.time()
+    for ci in range(start_chunk, n_chunks):
+        carry, m = chunk(carry)
+        m = jax.tree.map(np.asarray, jax.block_until_ready(m))
+        wall = wall0 + time.time() - t0
+        losses = np.stack([m["critic_loss"], m["actor_loss"]])
+        if not np.isfinite(losses).all():
+            print(f"error: non-finite loss in chunk {ci} (iterations {ci * r.eval_every}-"
+                  f"{(ci + 1) * r.eval_every - 1}); stopping, the last good checkpoint is kept in "
+                  f"{os.path.join(d, CKPT)}", file=sys.stderr)
+            return 1
+        steps = (ci + 1) * r.eval_every * per_iter
+        with open(os.path.join(d, METRICS), "a") as f:
+            for i, s in enumerate(seeds):
+                row = {"seed": s, "env_steps": steps, "success_rate": float(m["eval_success"][i]),
+                       "queries_used": 0, "wall_s": round(wall, 3), "chunk": ci + 1,
+                       "iteration": (ci + 1) * r.eval_every,
+                       "train_success": float(m["train_success"][i].mean()),
+                       "critic_loss": float(m["critic_loss"][i].mean()),
+                       "actor_loss": float(m["actor_loss"][i].mean())}
+                f.write(json.dumps(row) + "\n")
+                if tb is not None:
+                    for k in ("success_rate", "train_success", "critic_loss", "actor_loss"):
+                        tb.add_scalar(f"seed{s}/{k}", row[k], steps)
+        if (ci + 1) % r.checkpoint_every == 0 or ci + 1 == n_chunks:
+            mngr.save(ci + 1, args=ocp.args.Composite(
+                carry=ocp.args.StandardSave(carry), host=ocp.args.JsonSave({"chunk": ci + 1, "wall_s": wall})))
+            mngr.wait_until_finished()
+        progress(steps, start_steps, float(m["eval_success"].mean()), done=ci + 1 == n_chunks)
+    if tb is not None:
+        tb.close()
+    mngr.close()
+    return 0
+
+
+def _truncate_metrics(path: str, chunk: int) -> None:
+    """Drop lines written after the checkpoint we resume from (they will be recomputed)."""
+    if not os.path.exists(path):
+        return
+    keep = [ln for ln in open(path) if ln.strip() and json.loads(ln).get("chunk", 0) <= chunk]
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        f.writelines(keep)
+    os.replace(tmp, path)
+
+
+def main(argv=None) -> int:
+    try:
+        cfg = resolve(argv)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return run(cfg)
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,156 @@
+"""The jit-compiled DDPG(+HER) trainer: one iteration = collect → store → update.
+
+``make_trainer(cfg, env)`` returns pure functions:
+
+* ``init(key) -> Carry``: networks, optimizers, normalizers, an empty replay buffer;
+* ``chunk(carry) -> (carry, metrics)``: ``eval_every`` iterations in a ``lax.scan``
+  followed by one deterministic evaluation;
+
+and a seed sweep is ``jax.vmap`` of both over seed keys (one program). Stages are
+top-level functions of the trainer; GoAL's stages slot in between ``collect`` and
+``store`` (score/query/relabel) and inside ``update`` (``extra_actor_loss``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable, Optional
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from goaljax import ddpg, normalizer as nz, replay
+from goaljax.config import Config
+
+TRACE_COUNT = {"iteration": 0}  # incremented each time the iteration is traced (tests guard it)
+
+
+@struct.dataclass
+class Carry:
+    params: ddpg.Params
+    o_norm: nz.Normalizer
+    g_norm: nz.Normalizer
+    buffer: replay.Buffer
+    key: jax.Array
+    iteration: jax.Array  # () int32
+    env_steps: jax.Array  # () int32
+    episodes: jax.Array  # () int32 episodes collected (GoAL anneals λ2 on it)
+
+
+@dataclasses.dataclass(frozen=True)
+class Trainer:
+    cfg: Config
+    env: Any
+    nets: ddpg.Nets
+    gamma: float
+    future_p: float
+    extra_actor_loss: Optional[Callable] = None
+
+    # ----- setup -------------------------------------------------------------------
+    def init(self, key: jax.Array) -> Carry:
+        e = self.env
+        k_p, k_run = jax.random.split(key)
+        params = ddpg.init_params(self.nets, k_p, e.observation_size, e.goal_size, e.action_size)
+        buf = replay.init(self.cfg.ddpg.buffer_episodes, e.episode_length, e.observation_size,
+                          e.goal_size, e.action_size)
+        z = jnp.zeros((), jnp.int32)
+        return Carry(params, nz.init(e.observation_size), nz.init(e.goal_size), buf, k_run, z, z, z)
+
+    # ----- policy ------------------------------------------------------------------
+    def _inputs(self, c: Carry, o, g):
+        d = self.cfg.ddpg
+        no = nz.normalize(c.o_norm, jnp.clip(o, -d.clip_obs, d.clip_obs), d.norm_clip)
+        ng = nz.normalize(c.g_norm, jnp.clip(g, -d.clip_obs, d.clip_obs), d.norm_clip)
+        return no, ng
+
+    def act(self, c: Carry, o, g):
+        """Deterministic policy on raw (batched) obs and goals."""
+        return self.nets.actor.apply(c.params.actor, *self._inputs(c, o, g))
+
+    def explore(self, c: Carry, o, g, key):
+        """baselines: u = clip(π + noise_eps·N(0,1)); with prob random_eps a uniform action."""
+        d = self.cfg.ddpg
+        k_n, k_r, k_u = jax.random.split(key, 3)
+        u = self.act(c, o, g)
+        u = jnp.clip(u + d.noise_eps * jax.random.normal(k_n, u.shape), -1.0, 1.0)
+        rand = jax.random.uniform(k_u, u.shape, minval=-1.0, maxval=1.0)
+        pick = jax.random.uniform(k_r, u.shape[:-1] + (1,)) < d.random_eps
+        return jnp.where(pick, rand, u)
+
+    # ----- stages ------------------------------------------------------------------
+    def rollout(self, c: Carry, key, n: int, policy):
+        """n episodes of H steps from fresh resets; returns Episodes and final success."""
+        e = self.env
+        k_reset, k_steps = jax.random.split(key)
+        s = jax.vmap(e.reset)(jax.random.split(k_reset, n))
+
+        def step(s, k):
+            u = policy(s.obs, s.desired_goal, k)
+            s2 = jax.vmap(e.step)(s, u)
+            return s2, (s.obs, s.achieved_goal, u)
+
+        s_T, (obs, ag, u) = jax.lax.scan(step, s, jax.random.split(k_steps, e.episode_length))
+        sw = lambda x: jnp.swapaxes(x, 0, 1)  # (H, n, ...) → (n, H, ...)
+        eps = replay.Episodes(
+            obs=jnp.concatenate([sw(obs), s_T.obs[:, None]], 1),
+            ag=jnp.concatenate([sw(ag), s_T.achieved_goal[:, None]], 1),
+            g=s_T.desired_goal, u=sw(u))
+        return eps, s_T.success
+
+    def collect(self, c: Carry, key):
+        return self.rollout(c, key, self.cfg.env.num_envs, lambda o, g, k: self.explore(c, o, g, k))
+
+    def store(self, c: Carry, eps: replay.Episodes, key) -> Carry:
+        """Add to the buffer; update the normalizers with HER-sampled transitions of the
+        new episodes, as baselines does (num_normalizing_transitions = n·H)."""
+        d = self.cfg.ddpg
+        n, H = eps.g.shape[0], eps.u.shape[1]
+        fresh = replay.Buffer(eps, jnp.asarray(n, jnp.int32), jnp.zeros((), jnp.int32))
+        tr = replay.sample(fresh, key, n * H, self.future_p, self.env.compute_reward)
+        o_norm = nz.update(c.o_norm, jnp.clip(tr.o, -d.clip_obs, d.clip_obs), d.norm_eps)
+        g_norm = nz.update(c.g_norm, jnp.clip(tr.g, -d.clip_obs, d.clip_obs), d.norm_eps)
+        return c.replace(buffer=replay.add(c.buffer, eps), o_norm=o_norm, g_norm=g_norm,
+                         env_steps=c.env_steps + n * H, episodes=c.episodes + n)
+
+    def update(self, c: Carry, key):
+        """n_batches DDPG updates on HER minibatches, then one polyak target update."""
+        d = self.cfg.ddpg
+
+        def one(p, k):
+            batch = replay.sample(c.buffer, k, d.batch_size, self.future_p, self.env.compute_reward)
+            return ddpg.update(p, self.nets, batch, c.o_norm, c.g_norm, gamma=self.gamma,
+                               action_l2=d.action_l2, clip_obs=d.clip_obs, norm_clip=d.norm_clip,
+                               extra_actor_loss=self.extra_actor_loss)
+
+        p, losses = jax.lax.scan(one, c.params, jax.random.split(key, d.n_batches))
+        losses = jax.tree.map(jnp.mean, losses) if d.n_batches else {
+            "critic_loss": jnp.zeros(()), "actor_loss": jnp.zeros(())}
+        return c.replace(params=ddpg.polyak_update(p, d.polyak)), losses
+
+    def iteration(self, c: Carry, _=None):
+        TRACE_COUNT["iteration"] += 1
+        key, k_col, k_store, k_upd = jax.random.split(c.key, 4)
+        eps, success = self.collect(c, k_col)
+        c = self.store(c, eps, k_store)
+        c, losses = self.update(c, k_upd)
+        c = c.replace(key=key, iteration=c.iteration + 1)
+        return c, {"train_success": success.mean(), **losses}
+
+    def evaluate(self, c: Carry, key):
+        _, success = self.rollout(c, key, self.cfg.run.eval_episodes, lambda o, g, k: self.act(c, o, g))
+        return success.mean()
+
+    def chunk(self, c: Carry):
+        c, m = jax.lax.scan(self.iteration, c, None, self.cfg.run.eval_every)
+        key, k_eval = jax.random.split(c.key)
+        m = {**m, "eval_success": self.evaluate(c, k_eval)}
+        return c.replace(key=key), m
+
+
+def make_trainer(cfg: Config, env, extra_actor_loss=None) -> Trainer:
+    d = cfg.ddpg
+    gamma = d.gamma if d.gamma is not None else 1.0 - 1.0 / env.episode_length
+    future_p = 1.0 - 1.0 / (1.0 + d.replay_k) if cfg.run.algo == "her" else 0.0
+    nets = ddpg.make_nets(env.action_size, d.hidden, d.layers, d.actor_lr, d.critic_lr)
+    return Trainer(cfg, env, nets, gamma, future_p, extra_actor_loss)

@@ -1,0 +1,130 @@
+"""The compiled trainer end to end and the CLI: learning, trace count, resume, bad input."""
+
+import json
+import os
+
+import jax
+import numpy as np
+import pytest
+
+from goaljax import train, trainer
+from goaljax.config import Config, DDPGConfig, EnvConfig, RunConfig
+from goaljax.envs import make
+
+SMALL = ["--task", "point2d", "--num_envs", "8", "--eval_every", "2", "--eval_episodes", "16",
+         "--buffer_episodes", "200", "--n_batches", "4", "--hidden", "32"]
+
+
+def run_cli(args, capsys):
+    code = train.main(args)
+    return code, capsys.readouterr().err
+
+
+@pytest.mark.timeout(600)
+def test_fetch_reach_learns_and_iteration_traces_once():
+    cfg = Config(EnvConfig(task="fetch_reach", num_envs=16), DDPGConfig(buffer_episodes=1000),
+                 RunConfig(eval_every=5, eval_episodes=64))
+    tr = trainer.make_trainer(cfg, make("fetch_reach", "native"))
+    c = jax.jit(jax.vmap(tr.init))(jax.random.PRNGKey(0)[None])
+    chunk = jax.jit(jax.vmap(tr.chunk))
+    before = trainer.TRACE_COUNT["iteration"]
+    evals = []
+    for _ in range(3):  # 3 chunks × 5 iterations × 16 episodes × 50 steps = 12,000 env steps
+        c, m = chunk(c)
+        evals.append(float(m["eval_success"][0]))
+    assert trainer.TRACE_COUNT["iteration"] == before + 1
+    assert int(c.env_steps[0]) == 12_000 and int(c.buffer.size[0]) == 240
+    assert max(evals) >= 0.5, evals  # measured 0.72 after 8,000 steps (seed 0)
+
+
+@pytest.mark.timeout(600)
+def test_resume_equals_uninterrupted_run(tmp_path, capsys):
+    a, b = str(tmp_path / "a"), str(tmp_path / "b")
+    assert run_cli(SMALL + ["--total_env_steps", "1600", "--logdir", a], capsys)[0] == 0
+    assert run_cli(["--resume", a, "--total_env_steps", "3200"], capsys)[0] == 0
+    assert run_cli(SMALL + ["--total_env_steps", "3200", "--logdir", b], capsys)[0] == 0
+    rows = lambda d: [{k: v for k, v in json.loads(l).items() if k != "wall_s"} for l in open(os.path.join(d, "metrics.jsonl"))]
+    ra, rb = rows(a), rows(b)
+    assert len(ra) == len(rb) == 4 and ra == rb
+    assert {"seed", "env_steps", "success_rate", "queries_used"} <= set(ra[0])
+    assert os.listdir(os.path.join(a, "tb"))
+
+
+@pytest.mark.timeout(600)
+def test_num_seeds_run_in_one_program(tmp_path, capsys):
+    d = str(tmp_path / "s")
+    assert run_cli(SMALL + ["--total_env_steps", "800", "--num_seeds", "3", "--seed", "5", "--logdir", d], capsys)[0] == 0
+    rows = [json.loads(l) for l in open(os.path.join(d, "metrics.jsonl"))]
+    assert [r["seed"] for r in rows] == [5, 6, 7]
+    assert len({r["critic_loss"] for r in rows}) == 3  # different seeds, different runs
+    cfg = json.load(open(os.path.join(d, "config.json")))
+    assert cfg["run"]["num_seeds"] == 3 and cfg["resolved"]["physics"] == "jax"
+
+
+@pytest.mark.parametrize("args, msg", [
+    (["--task", "fetch_pusj"], "unknown task 'fetch_pusj'; valid: fetch_reach"),
+    (["--algo", "sac"], "unknown algo 'sac'; valid: her, ddpg"),
+    (["--physics", "bullet"], "unknown physics 'bullet'; valid: auto, mjx, native"),
+    (["--num_envs", "0"], "--num_envs must be positive, got 0"),
+    (["--total_env_steps", "-5"], "--total_env_steps must be positive, got -5"),
+    (["--random_eps", "-0.1"], "--random_eps must be in [0, 1], got -0.1"),
+    (["--actor_lr", "-1"], "--actor_lr must be positive, got -1.0"),
+    (["--noise_eps", "-0.2"], "--noise_eps must be >= 0, got -0.2"),
+])
+def test_bad_input_one_line(args, msg, capsys, tmp_path):
+    code, err = run_cli(args + ["--logdir", str(tmp_path / "x")], capsys)
+    assert code == 2 and err.strip().startswith(f"error: {msg}") and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "x").exists()  # nothing written
+
+
+def test_resume_errors(tmp_path, capsys):
+    code, err = run_cli(["--resume", str(tmp_path / "nope")], capsys)
+    assert code == 2 and "no config.json there" in err and len(err.strip().splitlines()) == 1
+    d = tmp_path / "corrupt"
+    d.mkdir()
+    (d / "config.json").write_text("{not json")
+    code, err = run_cli(["--resume", str(d)], capsys)
+    assert code == 2 and "config.json is unreadable or corrupt" in err
+    d2 = tmp_path / "nockpt"
+    d2.mkdir()
+    (d2 / "config.json").write_text(json.dumps(Config().to_dict()))
+    code, err = run_cli(["--resume", str(d2)], capsys)
+    assert code == 2 and "no checkpoint in" in err
+
+
+@pytest.mark.timeout(600)
+def test_corrupt_checkpoint_and_existing_logdir(tmp_path, capsys):
+    d = str(tmp_path / "run")
+    assert run_cli(SMALL + ["--total_env_steps", "800", "--logdir", d], capsys)[0] == 0
+    metrics = open(os.path.join(d, "metrics.jsonl")).read()
+    code, err = run_cli(SMALL + ["--total_env_steps", "800", "--logdir", d], capsys)
+    assert code == 2 and "already holds a run; pass --resume" in err
+    assert open(os.path.join(d, "metrics.jsonl")).read() == metrics  # not overwritten
+    ck = os.path.join(d, "checkpoints", "1")
+    for root, _, files in os.walk(ck):
+        for f in files:
+            if os.path.getsize(os.path.join(root, f)) > 0:
+                open(os.path.join(root, f), "wb").write(b"garbage")
+    code, err = run_cli(["--resume", d, "--total_env_steps", "1600"], capsys)
+    assert code == 2 and "checkpoint 1 is unreadable" in err and len(err.strip().splitlines()) == 1
+    assert open(os.path.join(d, "metrics.jsonl")).read() == metrics
+
+
+def test_unwritable_logdir(tmp_path, capsys):
+    f = tmp_path / "file"
+    f.write_text("x")
+    code, err = run_cli(SMALL + ["--logdir", str(f / "sub")], capsys)
+    assert code == 2 and "is not writable" in err
+
+
+@pytest.mark.timeout(600)
+def test_nan_loss_stops_and_keeps_last_checkpoint(tmp_path, capsys, monkeypatch):
+    d = str(tmp_path / "nan")
+    assert run_cli(SMALL + ["--total_env_steps", "800", "--logdir", d], capsys)[0] == 0
+    from goaljax import ddpg
+
+    monkeypatch.setattr(ddpg, "td_target", lambda r, q, gamma: r * np.nan)
+    code, err = run_cli(["--resume", d, "--total_env_steps", "1600"], capsys)
+    assert code == 1 and "non-finite loss" in err and "last good checkpoint is kept" in err
+    assert sorted(os.listdir(os.path.join(d, "checkpoints"))) == ["1"]
+    assert len(open(os.path.join(d, "metrics.jsonl")).readlines()) == 1
