@@ -6,8 +6,9 @@ shared, noisy machine:
 * ours: env steps/s of ``jit(scan(vmap(env.step)))`` under uniform random actions
   (compile excluded; the scan is one episode of H steps);
 * gym: the gymnasium-robotics env (one env, Python loop, reset every H steps);
-* limit: raw ``mujoco.batch`` stepping of the same compiled model, ``nstep=20`` per env
-  step, same number of simulations and threads, no JAX at all: the physics ceiling.
+* limit: raw ``mujoco.batch`` redoing exactly the physics ``ours`` did (the same start
+  states, mocap targets and controls per step, read back from the rollout), ``nstep=20``
+  per env step, same simulations and threads, no JAX: the physics ceiling.
 
     python -m benchmarks.env_throughput [--tasks ...] [--envs 1,64,512] [--threads 0]
 """
@@ -30,35 +31,63 @@ TASKS = ["fetch_reach", "fetch_push", "fetch_pick_place", "fetch_slide"]
 
 
 def ours(env, n, repeats=2):
+    """env steps/s of the jitted batched rollout; for native, also the per-step state rows
+    of the same rollout (recorded by a second, untimed program)."""
     H = env.episode_length
 
-    @jax.jit
-    def run(s, key):
-        def body(s, k):
-            a = jax.random.uniform(k, (n, env.action_size), minval=-1.0, maxval=1.0)
-            s = jax.vmap(env.step)(s, a)
-            return s, s.success
+    def make_run(record):
+        @jax.jit
+        def run(s, key):
+            def body(s, k):
+                a = jax.random.uniform(k, (n, env.action_size), minval=-1.0, maxval=1.0)
+                s = jax.vmap(env.step)(s, a)
+                return s, s.physics.row if record else s.success
 
-        return jax.lax.scan(body, s, jax.random.split(key, H))
+            return jax.lax.scan(body, s, jax.random.split(key, H))
+
+        return run
 
     s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n))
+    run = make_run(False)
     jax.block_until_ready(run(s, jax.random.PRNGKey(1)))  # compile
     best = np.inf
-    for r in range(repeats):
+    for _ in range(repeats):
         t = time.perf_counter()
-        jax.block_until_ready(run(s, jax.random.PRNGKey(2 + r)))
+        jax.block_until_ready(run(s, jax.random.PRNGKey(2)))
         best = min(best, time.perf_counter() - t)
-    return n * H / best
+    rows = None
+    if env.physics == "native":
+        _, r = make_run(True)(s, jax.random.PRNGKey(2))
+        first = np.asarray(env.backend.to_state_row(s.physics))[None]
+        rows = np.concatenate([first, np.asarray(env.backend.to_state_row(s.physics.replace(row=r)))])
+    return n * H / best, rows
 
 
-def raw_limit(model, n, threads, n_substeps=20, steps=50):
-    b = mujoco.batch.Batch(model, n, nthread=threads)
-    b.forward()
-    b.step(nstep=n_substeps)
+def raw_limit(env, rows, threads):
+    """mujoco.batch alone on exactly the work ``ours`` did: for each step t, the state row
+    the env started from with the mocap target and controls it applied (read back from
+    row t+1), then ``n_substeps`` substeps and, for a blocked gripper, the finger pin +
+    ``mj_forward``. No JAX, no observations, no Jacobians: the physics ceiling."""
+    from goaljax.envs.physics.mjx_backend import _row_fields
+
+    m = env.mj_model
+    H, n = rows.shape[0] - 1, rows.shape[1]
+    f = _row_fields(m)
+    inputs = rows[:-1].copy()
+    for k in ("mocap_pos", "mocap_quat", "ctrl"):
+        a, b_ = f[k]
+        inputs[:, :, a:b_] = rows[1:, :, a:b_]
+    b = mujoco.batch.Batch(m, n, nthread=threads)
+    pin = np.asarray(env.spec.zero_qpos_after_step, np.int64)
+    qpos = b.bind("qpos")
     t = time.perf_counter()
-    for _ in range(steps):
-        b.step(nstep=n_substeps)
-    return n * steps / (time.perf_counter() - t)
+    for i in range(H):
+        b.state[:] = inputs[i]
+        b.step(nstep=env.spec.n_substeps)
+        if len(pin):
+            qpos[:, pin] = 0.0
+            b.forward()
+    return n * H / (time.perf_counter() - t)
 
 
 def gym_loop(task, steps=2000):
@@ -82,6 +111,8 @@ def main(argv=None):
     p.add_argument("--envs", default="1,64,512")
     p.add_argument("--threads", type=int, default=0, help="native thread pool (0: all CPUs)")
     p.add_argument("--variants", default="native/reference,native/pruned,mjx/pruned")
+    p.add_argument("--mjx_envs", default="1,32",
+                   help="num_envs for mjx (XLA:CPU deadlocked on 2 cores with 256 MJX envs; see README)")
     args = p.parse_args(argv)
     threads = args.threads or os.cpu_count()
     sizes = [int(x) for x in args.envs.split(",")]
@@ -91,14 +122,21 @@ def main(argv=None):
     print("|---|---|---|---|---|---|---|---|")
     for task in args.tasks.split(","):
         g = gym_loop(task)
+        native = {}
         for variant in args.variants.split(","):
             physics, model = variant.split("/")
-            env = make(task, physics, model=model, num_threads=threads) if physics == "native" else make(task, physics, model=model)
-            for n in sizes:
-                o = ours(env, n, repeats=1 if physics == "mjx" else 2)
-                lim = raw_limit(env.mj_model, n, threads)
+            kw = {"num_threads": threads} if physics == "native" else {}
+            env = make(task, physics, model=model, **kw)
+            for n in ([int(x) for x in args.mjx_envs.split(",")] if physics == "mjx" else sizes):
+                o, rows = ours(env, n, repeats=1 if physics == "mjx" else 2)
+                if rows is None:  # mjx: the limit of the same model's native run
+                    nat = native.get(model) or make(task, "native", model=model, num_threads=threads)
+                    native[model] = nat
+                    rows, ref_env = ours(nat, n, repeats=1)[1], nat
+                else:
+                    native[model], ref_env = env, env
+                lim = raw_limit(ref_env, rows, threads)
                 print(f"| {task} | {physics} / {model} | {n} | {o:,.0f} | {lim:,.0f} | {o / lim:.2f} | {g:,.0f} | {o / g:.2f} |", flush=True)
-
 
 if __name__ == "__main__":
     main()

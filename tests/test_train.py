@@ -59,6 +59,11 @@ def test_num_seeds_run_in_one_program(tmp_path, capsys):
     assert len({r["critic_loss"] for r in rows}) == 3  # different seeds, different runs
     cfg = json.load(open(os.path.join(d, "config.json")))
     assert cfg["run"]["num_seeds"] == 3 and cfg["resolved"]["physics"] == "jax"
+    from goaljax import plot
+
+    out = str(tmp_path / "c.png")
+    assert plot.main([d, "-o", out]) == 0 and open(out, "rb").read(4) == b"\x89PNG"
+    assert plot.main([str(tmp_path / "missing"), "-o", out]) == 2
 
 
 @pytest.mark.parametrize("args, msg", [
