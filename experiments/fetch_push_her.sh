@@ -1,0 +1,13 @@
+#!/usr/bin/env bash
+# DDPG+HER on fetch_push, 3 seeds in one program; a long run (resume with --resume).
+# Usage: experiments/fetch_push_her.sh [extra flags]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+out=experiments/results/fetch_push_her
+if [ -f "$out/config.json" ]; then
+  python -m goaljax.train --resume "$out" "$@"
+else
+  python -m goaljax.train --task fetch_push --num_seeds 3 --num_envs 32 --total_env_steps 2000000 \
+    --eval_every 10 --checkpoint_every 5 --logdir "$out" "$@"
+fi
+python -m goaljax.plot "$out" -o "$out/curves.png" --title "fetch_push, DDPG+HER, 3 seeds"

@@ -1,0 +1,9 @@
+#!/usr/bin/env bash
+# DDPG+HER on fetch_reach, 3 seeds in one program; results in experiments/results/.
+# Usage: experiments/fetch_reach_her.sh [extra flags]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+out=experiments/results/fetch_reach_her
+python -m goaljax.train --task fetch_reach --num_seeds 3 --num_envs 8 --total_env_steps 40000 \
+  --eval_every 5 --logdir "$out" "$@"
+python -m goaljax.plot "$out" -o "$out/curves.png" --title "fetch_reach, DDPG+HER, 3 seeds"
