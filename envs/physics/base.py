@@ -19,10 +19,9 @@ including gymnasium-robotics' conventions:
 from __future__ import annotations
 
 import dataclasses
-from typing import Literal, Sequence
+from typing import Literal
 
 import jax
-import jax.numpy as jnp
 import mujoco
 import numpy as np
 from flax import struct
@@ -145,11 +144,3 @@ def check_ctrl_shapes(spec: PhysicsSpec, mocap_delta: jax.Array, ctrl: jax.Array
         raise ValueError(f"mocap_delta must have shape ({spec.nmocap_delta},), got {mocap_delta.shape}")
     if ctrl.shape != (spec.model.nu,):
         raise ValueError(f"ctrl must have shape ({spec.model.nu},), got {ctrl.shape}")
-
-
-def as_f32(x) -> jax.Array:
-    return jnp.asarray(x, jnp.float32)
-
-
-def names_of(seq: Sequence[str]) -> tuple[str, ...]:
-    return tuple(seq)

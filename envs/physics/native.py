@@ -153,8 +153,8 @@ class NativeBackend(Backend):
         lead = np.broadcast_shapes(
             row_bits.shape[:-1], base_bits.shape[:-1], mocap_delta.shape[:-1], ctrl.shape[:-1]
         )
-        flat = lambda a, f: np.broadcast_to(a, lead + a.shape[-1:]).reshape(-1, a.shape[-1])
-        rows = bits_to_f64(flat(row_bits, 0)).reshape(-1, self._nstate)
+        flat = lambda a: np.broadcast_to(a, lead + a.shape[-1:]).reshape(-1, a.shape[-1])
+        rows = bits_to_f64(flat(row_bits)).reshape(-1, self._nstate)
         n = rows.shape[0]
         spec, m = self.spec, self.spec.model
         with self._lock:
@@ -162,12 +162,12 @@ class NativeBackend(Backend):
             sim.state[:] = rows
             if self._mocap_body >= 0:
                 # mocap_set_action: re-seat on the welded body's (pre-step) pose, add delta.
-                base = bits_to_f64(flat(base_bits, 0)).reshape(n, 7)
-                d = flat(mocap_delta, 0).astype(np.float64) * self._mocap_scale
+                base = bits_to_f64(flat(base_bits)).reshape(n, 7)
+                d = flat(mocap_delta).astype(np.float64) * self._mocap_scale
                 sim.mocap_pos[:, 0] = base[:, :3] + d[:, :3]
                 sim.mocap_quat[:, 0] = base[:, 3:] + d[:, 3:]
             if m.nu:
-                u = flat(ctrl, 0).astype(np.float64)
+                u = flat(ctrl).astype(np.float64)
                 if spec.ctrl_mode == "relative":  # ctrl_set_action, biastype != 0
                     u = sim.qpos[:, self._ctrl_adr] + u
                 sim.ctrl[:] = u
