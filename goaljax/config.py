@@ -22,7 +22,7 @@ class EnvConfig:
     task: str = _f("fetch_reach", "task name (goaljax.envs.list_tasks())")
     physics: str = _f("auto", "physics backend: auto (native on CPU, mjx on GPU/TPU), mjx, native")
     model: Optional[str] = _f(None, "model variant: reference or pruned (default: reference on native, pruned on mjx)")
-    num_envs: int = _f(32, "parallel envs per seed; one episode each per iteration")
+    num_envs: int = _f(8, "parallel envs per seed; one episode each per iteration")
     num_threads: int = _f(0, "native backend thread pool size (0: all CPUs)")
 
 
@@ -33,8 +33,8 @@ class DDPGConfig:
     actor_lr: float = _f(1e-3, "Adam learning rate of the actor (pi_lr)")
     critic_lr: float = _f(1e-3, "Adam learning rate of the critic (Q_lr)")
     batch_size: int = _f(256, "minibatch size of each DDPG update")
-    n_batches: int = _f(40, "DDPG updates per iteration: with num_envs=32 and H=50 that is "
-                            "40 updates per 1600 env steps (baselines: 40 per cycle)")
+    n_batches: int = _f(40, "DDPG updates per iteration: with num_envs=8 and H=50 that is "
+                            "40 updates per 400 env steps (baselines: 40 per cycle)")
     polyak: float = _f(0.95, "target networks: target <- polyak*target + (1-polyak)*main, once per iteration")
     action_l2: float = _f(1.0, "L2 penalty on the actor's (scaled) actions")
     gamma: Optional[float] = _f(None, "discount (default 1 - 1/H)")
@@ -53,7 +53,7 @@ class RunConfig:
     total_env_steps: int = _f(200_000, "training env steps per seed")
     seed: int = _f(0, "first seed; seeds are seed .. seed+num_seeds-1")
     num_seeds: int = _f(1, "seeds run together in ONE program (vmap)")
-    eval_every: int = _f(10, "iterations between evaluations (one compiled chunk)")
+    eval_every: int = _f(5, "iterations between evaluations (one compiled chunk)")
     eval_episodes: int = _f(100, "deterministic evaluation episodes on fresh goals")
     checkpoint_every: int = _f(1, "chunks between checkpoints")
     keep_checkpoints: int = _f(3, "checkpoints kept")
