@@ -49,6 +49,7 @@ class NativeBackend(Backend):
         self._site_ids = spec.site_ids
         self._site_bodies = spec.site_body_ids
         self._mocap_body = spec.mocap_body_id if spec.mocap_body is not None else -1
+        self._nbase = 14 if self._mocap_body >= 0 else 0  # uint32 words of xpos+xquat (float64)
         self._ctrl_adr = spec.ctrl_qpos_adr
         self._mocap_scale = np.asarray(spec.mocap_scale, np.float64)
         self._zero = np.asarray(spec.zero_qpos_after_step, np.int64)
@@ -66,8 +67,7 @@ class NativeBackend(Backend):
         row = np.asarray(row, np.float64)
         if row.shape[-1] != self._nstate:
             raise ValueError(f"state row must have {self._nstate} entries, got {row.shape[-1]}")
-        nb = 14 if self._mocap_body >= 0 else 0
-        return NativeState(jnp.asarray(f64_to_bits(row)), jnp.zeros(row.shape[:-1] + (nb,), jnp.uint32))
+        return NativeState(jnp.asarray(f64_to_bits(row)), jnp.zeros(row.shape[:-1] + (self._nbase,), jnp.uint32))
 
     def to_state_row(self, ps: NativeState) -> np.ndarray:
         return bits_to_f64(np.asarray(ps.row))
@@ -77,10 +77,9 @@ class NativeBackend(Backend):
         m = self.spec.model
         f32 = jnp.float32
         sds = jax.ShapeDtypeStruct
-        nb = 14 if self._mocap_body >= 0 else 0
         return (
             sds(lead + (2 * self._nstate,), jnp.uint32),
-            sds(lead + (nb,), jnp.uint32),
+            sds(lead + (self._nbase,), jnp.uint32),
             sds(lead + (ns, 3), f32),
             sds(lead + (ns, 9), f32),
             sds(lead + (ns, 3), f32),
@@ -114,8 +113,7 @@ class NativeBackend(Backend):
             offset.astype(jnp.float32),
             vmap_method="expand_dims",
         )
-        nb = 14 if self._mocap_body >= 0 else 0
-        return NativeState(bits, jnp.zeros((nb,), jnp.uint32))
+        return NativeState(bits, jnp.zeros((self._nbase,), jnp.uint32))
 
     def forward(self, ps: NativeState) -> tuple[NativeState, Readings]:
         outs = jax.pure_callback(
