@@ -1,4 +1,4 @@
-"""Scripted Fetch controllers: pure JAX policies ``(obs, goal) -> action`` on one example.
+"""Scripted controllers (Fetch, point2d): pure JAX policies ``(obs, goal) -> action`` on one example.
 
 They read the phase of the task from the observation alone (no memory), so they can
 replay any episode from its initial state inside the graph: test oracles, and a
@@ -77,7 +77,12 @@ def pick_place(obs, goal):
     return jnp.where(held, jnp.where(width > 0.06, closing, carry), approach)
 
 
-CONTROLLERS = {"fetch_reach": reach, "fetch_push": push, "fetch_pick_place": pick_place, "fetch_slide": slide}
+def point2d(obs, goal, step=0.05):
+    """Straight to the goal at full speed, then hold (point2d moves 0.05 per unit action)."""
+    return jnp.clip((goal - obs) / step, -1.0, 1.0)
+
+
+CONTROLLERS = {"point2d": point2d, "fetch_reach": reach, "fetch_push": push, "fetch_pick_place": pick_place, "fetch_slide": slide}
 
 
 def controller(task: str):

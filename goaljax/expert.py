@@ -1,0 +1,347 @@
+"""Frozen demonstrators: ``load(task) -> policy``, a pure jittable ``policy(obs, goal) -> action``.
+
+Experts ship inside the package (``goaljax/experts/<task>/``): an orbax checkpoint of the
+actor's parameters and the normalizer statistics it was trained with, and
+``manifest.json`` saying how it was trained (command, algorithm, env steps, seed, wall
+time, backend, model) and its measured success. They are DDPG+HER actors trained by our
+own trainer (``experiments/expert.sh TASK`` trains and exports one).
+
+The paper's imperfect demonstrator (Sec. 5.4.4) is ``noisy(policy, prob, std)``: with
+probability ρ an action gets N(0, σ²) noise (per action vector, then clipped to [−1, 1]).
+
+Command line::
+
+    python -m goaljax.expert list
+    python -m goaljax.expert eval fetch_push [--expert scripted|PATH] [--episodes 1000]
+    python -m goaljax.expert export RUN_DIR --out DIR [--seed S] [--command CMD]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+EXPERT_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "experts")
+MANIFEST = "manifest.json"
+PARAMS = "params"
+SCRIPTED = "scripted"
+SCRIPTED_TASKS = ("point2d", "fetch_reach", "fetch_push", "fetch_pick_place", "fetch_slide")
+
+
+class ExpertError(ValueError):
+    """A missing, corrupt or incompatible expert; one line naming the task and the file."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Expert:
+    """A frozen DDPG actor with its normalizer: ``expert(obs, goal) -> action`` (pure)."""
+
+    task: str
+    params: Any  # {"actor": flax params, "o_mean", "o_std", "g_mean", "g_std"}
+    hidden: int
+    layers: int
+    action_size: int
+    clip_obs: float
+    norm_clip: float
+    manifest: dict
+    path: str
+
+    def apply(self, params, obs, goal):
+        """The policy as a function of its parameters (to carry them through a scan)."""
+        from goaljax.nets import Actor
+
+        no = jnp.clip((jnp.clip(obs, -self.clip_obs, self.clip_obs) - params["o_mean"]) / params["o_std"],
+                      -self.norm_clip, self.norm_clip)
+        ng = jnp.clip((jnp.clip(goal, -self.clip_obs, self.clip_obs) - params["g_mean"]) / params["g_std"],
+                      -self.norm_clip, self.norm_clip)
+        return Actor(self.hidden, self.layers, self.action_size).apply(params["actor"], no, ng)
+
+    def __call__(self, obs, goal):
+        return self.apply(self.params, obs, goal)
+
+
+def available() -> list[str]:
+    """Tasks with a shipped expert."""
+    if not os.path.isdir(EXPERT_DIR):
+        return []
+    return sorted(t for t in os.listdir(EXPERT_DIR) if os.path.isfile(os.path.join(EXPERT_DIR, t, MANIFEST)))
+
+
+def shipped_path(task: str) -> str:
+    return os.path.join(EXPERT_DIR, task)
+
+
+def options_for(task: str) -> str:
+    opts = ["--expert PATH", "--algo her"]
+    if task in SCRIPTED_TASKS:
+        opts.insert(0, "--expert scripted")
+    return ", ".join(opts)
+
+
+def load(task: str, path: str | None = None, env=None) -> Expert:
+    """The shipped expert for ``task`` (or the one saved in ``path``).
+
+    With ``env`` given, the expert's observation/goal/action sizes are checked against it.
+    """
+    d = path or shipped_path(task)
+    man_path = os.path.join(d, MANIFEST)
+    if not os.path.isfile(man_path):
+        if path is None:
+            have = ", ".join(available()) or "none"
+            raise ExpertError(f"no expert shipped for task {task!r} (shipped: {have}); "
+                              f"options: {options_for(task)}")
+        raise ExpertError(f"{task}: no expert at {d} ({MANIFEST} missing)")
+    try:
+        man = json.load(open(man_path))
+        sizes = (int(man["obs_size"]), int(man["goal_size"]), int(man["action_size"]))
+        arch = man["architecture"]
+    except (ValueError, KeyError, TypeError) as e:
+        raise ExpertError(f"{task}: expert manifest {man_path} is corrupt ({type(e).__name__}: {e})")
+    if man.get("task") != task:
+        raise ExpertError(f"{task}: the expert at {d} was trained for {man.get('task')!r}, not {task!r}")
+    if env is not None and sizes != (env.observation_size, env.goal_size, env.action_size):
+        raise ExpertError(f"{task}: expert at {d} has obs/goal/action sizes {sizes}, the env has "
+                          f"{(env.observation_size, env.goal_size, env.action_size)}")
+    params_dir = os.path.join(os.path.abspath(d), PARAMS)
+    try:
+        import orbax.checkpoint as ocp
+
+        with ocp.StandardCheckpointer() as ck:
+            params = ck.restore(params_dir)
+        params = jax.tree.map(jnp.asarray, params)
+        for k in ("o_mean", "o_std", "g_mean", "g_std", "actor"):
+            params[k]
+    except Exception as e:  # noqa: BLE001 - any orbax/IO failure is one line
+        msg = (str(e).splitlines() or [""])[0][:160]
+        raise ExpertError(f"{task}: expert checkpoint {params_dir} is unreadable or corrupt "
+                          f"({type(e).__name__}: {msg})")
+    if params["o_mean"].shape != (sizes[0],) or params["g_mean"].shape != (sizes[1],):
+        raise ExpertError(f"{task}: expert checkpoint {params_dir} does not match its manifest's sizes")
+    return Expert(task, params, int(arch["hidden"]), int(arch["layers"]), sizes[2],
+                  float(man["clip_obs"]), float(man["norm_clip"]), man, d)
+
+
+def scripted(task: str) -> Callable:
+    if task not in SCRIPTED_TASKS:
+        raise ExpertError(f"{task}: no scripted controller (scripted: {', '.join(SCRIPTED_TASKS)}); "
+                          "use --expert PATH or the shipped expert")
+    from goaljax.envs.scripted import controller
+
+    return controller(task)
+
+
+def resolve(task: str, spec: str | None, env=None) -> Callable:
+    """``--expert`` values: None/'shipped' → the shipped expert, 'scripted', or a PATH."""
+    if spec == SCRIPTED:
+        return scripted(task)
+    if spec in (None, "", "shipped"):
+        return load(task, env=env)
+    return load(task, spec, env=env)
+
+
+def noisy(policy: Callable, prob: float, std: float) -> Callable:
+    """Sec. 5.4.4's imperfect demonstrator: ``policy(obs, goal, key)``; with probability
+    ``prob`` an action gets N(0, std²) noise on every dimension, then is clipped to [−1, 1]."""
+    if not 0.0 <= prob <= 1.0:
+        raise ValueError(f"demo noise probability must be in [0, 1], got {prob}")
+    if std < 0:
+        raise ValueError(f"demo noise std must be >= 0, got {std}")
+
+    def f(obs, goal, key):
+        u = policy(obs, goal)
+        if prob == 0.0 or std == 0.0:
+            return u
+        k_b, k_n = jax.random.split(key)
+        hit = jax.random.uniform(k_b, u.shape[:-1] + (1,)) < prob
+        return jnp.clip(jnp.where(hit, u + std * jax.random.normal(k_n, u.shape), u), -1.0, 1.0)
+
+    return f
+
+
+# ----- measuring ----------------------------------------------------------------------
+def success_rate(env, policy: Callable, episodes: int, seed: int = 0, chunk: int = 1000) -> float:
+    """Deterministic success (last step, like evaluation) over ``episodes`` fresh goals."""
+
+    def run(key):
+        s = jax.vmap(env.reset)(jax.random.split(key, chunk))
+
+        def step(s, _):
+            return jax.vmap(env.step)(s, jax.vmap(policy)(s.obs, s.desired_goal)), None
+
+        s, _ = jax.lax.scan(step, s, None, env.episode_length)
+        return s.success
+
+    run = jax.jit(run)
+    chunk = min(chunk, episodes)
+    out, key = [], jax.random.PRNGKey(seed)
+    for _ in range(-(-episodes // chunk)):
+        key, k = jax.random.split(key)
+        out.append(np.asarray(run(k)))
+    return float(np.concatenate(out)[:episodes].mean())
+
+
+# ----- export from a training run ------------------------------------------------------
+def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000,
+           command: str | None = None, select_episodes: int = 1000) -> dict:
+    """Take a run's last checkpoint; pick the seed (best success on ``select_episodes``
+    goals, unless given); measure it on ``episodes`` *other* fresh goals; save it to
+    ``out`` as an expert. Returns the manifest."""
+    import orbax.checkpoint as ocp
+
+    from goaljax.config import Config
+    from goaljax.envs import make
+    from goaljax.train import CKPT, CONFIG
+    from goaljax.trainer import make_trainer
+
+    cfg_path = os.path.join(run_dir, CONFIG)
+    if not os.path.isfile(cfg_path):
+        raise ExpertError(f"{run_dir}: no {CONFIG} (not a goaljax run directory)")
+    raw = json.load(open(cfg_path))
+    cfg = Config.from_dict({k: raw[k] for k in ("env", "ddpg", "run")})
+    task, resolved = cfg.env.task, raw.get("resolved", {})
+    env = make(task, resolved.get("physics", cfg.env.physics), model=resolved.get("model", cfg.env.model))
+    tr = make_trainer(cfg, env)
+    seeds = list(range(cfg.run.seed, cfg.run.seed + cfg.run.num_seeds))
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
+    mngr = ocp.CheckpointManager(os.path.abspath(os.path.join(run_dir, CKPT)))
+    step = mngr.latest_step()
+    if step is None:
+        raise ExpertError(f"{run_dir}: no checkpoint in {os.path.join(run_dir, CKPT)}")
+    abstract = jax.eval_shape(jax.vmap(tr.init), keys)
+    restored = mngr.restore(step, args=ocp.args.Composite(
+        carry=ocp.args.StandardRestore(abstract), host=ocp.args.JsonRestore()))
+    carry, host = restored["carry"], restored["host"]
+    mngr.close()
+
+    def frozen(i):
+        c = jax.tree.map(lambda x: x[i], carry)
+        return {"actor": c.params.actor, "o_mean": c.o_norm.mean, "o_std": c.o_norm.std,
+                "g_mean": c.g_norm.mean, "g_std": c.g_norm.std}
+
+    d = cfg.ddpg
+    mk = lambda p: Expert(task, p, d.hidden, d.layers, env.action_size, d.clip_obs, d.norm_clip, {}, out)
+    if seed is None:
+        scores = [success_rate(env, mk(frozen(i)), select_episodes, seed=10_000 + i) for i in range(len(seeds))]
+        idx = int(np.argmax(scores))
+        print(f"selection on {select_episodes} goals per seed: " +
+              ", ".join(f"seed {s}: {v:.3f}" for s, v in zip(seeds, scores)), file=sys.stderr)
+    else:
+        if seed not in seeds:
+            raise ExpertError(f"{run_dir}: seed {seed} not in the run (seeds {seeds})")
+        idx, scores = seeds.index(seed), None
+    params = jax.tree.map(np.asarray, frozen(idx))
+    t0 = time.time()
+    rate = success_rate(env, mk(params), episodes, seed=20_000)  # goals disjoint from selection's keys
+    per_iter = cfg.env.num_envs * env.episode_length
+    man = {
+        "task": task,
+        "algo": cfg.run.algo,
+        "trained_env_steps": int(host["chunk"]) * cfg.run.eval_every * per_iter,
+        "seed": seeds[idx],
+        "train_wall_s": round(float(host["wall_s"]), 1),
+        "train_wall_note": f"wall time of the whole run ({len(seeds)} seed(s) in one program)",
+        "physics": env.physics,
+        "model": env.model,
+        "command": command or f"python -m goaljax.train (config below); exported from {run_dir}",
+        "config": cfg.to_dict(),
+        "jax": jax.__version__,
+        "obs_size": env.observation_size, "goal_size": env.goal_size, "action_size": env.action_size,
+        "architecture": {"hidden": d.hidden, "layers": d.layers, "output": "tanh"},
+        "clip_obs": d.clip_obs, "norm_clip": d.norm_clip,
+        "success": {"rate": rate, "episodes": episodes, "physics": env.physics, "model": env.model,
+                    "goals": "fresh resets from PRNGKey(20000), not those used to pick the seed",
+                    "eval_wall_s": round(time.time() - t0, 1)},
+        "seed_selection": None if scores is None else {
+            "episodes": select_episodes, "success": dict(zip(map(str, seeds), scores))},
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+    save(out, params, man)
+    return man
+
+
+def save(out: str, params, manifest: dict) -> None:
+    """Write an expert directory atomically (into ``out.tmp``, then renamed over ``out``)."""
+    import shutil
+
+    import orbax.checkpoint as ocp
+
+    out = os.path.abspath(out)
+    tmp = out + ".tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    os.makedirs(tmp)
+    with ocp.StandardCheckpointer() as ck:
+        ck.save(os.path.join(tmp, PARAMS), params)
+        ck.wait_until_finished()
+    with open(os.path.join(tmp, MANIFEST), "w") as f:
+        json.dump(manifest, f, indent=2)
+    if os.path.exists(out):
+        old = out + ".old"
+        shutil.rmtree(old, ignore_errors=True)
+        os.replace(out, old)
+        os.replace(tmp, out)
+        shutil.rmtree(old)
+    else:
+        os.replace(tmp, out)
+
+
+# ----- CLI ------------------------------------------------------------------------------
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m goaljax.expert", description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    sub.add_parser("list", help="shipped experts and their measured success")
+    pe = sub.add_parser("eval", help="measure an expert's success on fresh goals")
+    pe.add_argument("task")
+    pe.add_argument("--expert", default=None, help="shipped (default), scripted, or a PATH")
+    pe.add_argument("--episodes", type=int, default=1000)
+    pe.add_argument("--physics", default="native")
+    pe.add_argument("--model", default=None)
+    pe.add_argument("--seed", type=int, default=0)
+    px = sub.add_parser("export", help="save a training run's policy as an expert")
+    px.add_argument("run_dir")
+    px.add_argument("--out", required=True)
+    px.add_argument("--seed", type=int, default=None, help="default: the best seed on 1000 goals")
+    px.add_argument("--episodes", type=int, default=1000)
+    px.add_argument("--command", default=None, help="the command that trained it (for the manifest)")
+    a = p.parse_args(argv)
+    try:
+        if a.cmd == "list":
+            for t in available():
+                m = json.load(open(os.path.join(shipped_path(t), MANIFEST)))
+                s = m["success"]
+                print(f"{t:18s} success {s['rate']:.3f} over {s['episodes']} goals ({s['physics']}/{s['model']}); "
+                      f"{m['algo']} {m['trained_env_steps']:,} env steps, seed {m['seed']}")
+            return 0
+        if a.cmd == "eval":
+            from goaljax.envs import list_tasks, make
+
+            if a.task not in list_tasks():
+                raise ExpertError(f"unknown task {a.task!r}; valid: {', '.join(list_tasks())}")
+            if a.episodes <= 0:
+                raise ExpertError(f"--episodes must be positive, got {a.episodes}")
+            env = make(a.task, a.physics, model=a.model)
+            pol = resolve(a.task, a.expert, env=env)
+            t0 = time.time()
+            rate = success_rate(env, pol, a.episodes, seed=a.seed)
+            print(f"{a.task} expert={a.expert or 'shipped'} {env.physics}/{env.model}: success {rate:.4f} "
+                  f"over {a.episodes} fresh goals ({time.time() - t0:.1f} s)")
+            return 0
+        man = export(a.run_dir, a.out, a.seed, a.episodes, a.command)
+        print(f"{man['task']}: seed {man['seed']}, success {man['success']['rate']:.4f} over "
+              f"{man['success']['episodes']} goals -> {a.out}")
+        return 0
+    except ExpertError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,138 @@
+"""Frozen experts: loading, the pure policy, errors, the noisy demonstrator."""
+
+import json
+import os
+import shutil
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from goaljax import expert as ex
+from goaljax.envs.point2d import Point2D
+
+
+def _numpy_actor(params, obs, goal, clip_obs=200.0, norm_clip=5.0):
+    no = np.clip((np.clip(obs, -clip_obs, clip_obs) - params["o_mean"]) / params["o_std"], -norm_clip, norm_clip)
+    ng = np.clip((np.clip(goal, -clip_obs, clip_obs) - params["g_mean"]) / params["g_std"], -norm_clip, norm_clip)
+    x = np.concatenate([no, ng], -1)
+    layers = params["actor"]["params"]["MLP_0"]
+    n = len(layers)
+    for i in range(n):
+        d = layers[f"Dense_{i}"]
+        x = x @ np.asarray(d["kernel"]) + np.asarray(d["bias"])
+        if i < n - 1:
+            x = np.maximum(x, 0)
+    return np.tanh(x)
+
+
+def _tiny_expert_dir(tmp_path, task="point2d"):
+    from goaljax.nets import Actor
+
+    env = Point2D()
+    actor = Actor(8, 2, env.action_size)
+    p = actor.init(jax.random.PRNGKey(3), jnp.zeros((1, 2)), jnp.zeros((1, 2)))
+    params = {"actor": jax.tree.map(np.asarray, p), "o_mean": np.array([0.1, -0.2], np.float32),
+              "o_std": np.array([0.5, 2.0], np.float32), "g_mean": np.zeros(2, np.float32),
+              "g_std": np.full(2, 0.3, np.float32)}
+    man = {"task": task, "algo": "her", "obs_size": 2, "goal_size": 2, "action_size": 2,
+           "architecture": {"hidden": 8, "layers": 2}, "clip_obs": 200.0, "norm_clip": 5.0,
+           "success": {"rate": 0.0, "episodes": 0, "physics": "jax", "model": "analytic"},
+           "trained_env_steps": 0, "seed": 0}
+    d = str(tmp_path / "tiny")
+    ex.save(d, params, man)
+    return d, params
+
+
+def test_saved_expert_matches_numpy_actor(tmp_path):
+    d, params = _tiny_expert_dir(tmp_path)
+    e = ex.load("point2d", d, env=Point2D())
+    obs = np.random.default_rng(0).normal(size=(16, 2)).astype(np.float32) * 3
+    goal = np.random.default_rng(1).uniform(-1, 1, size=(16, 2)).astype(np.float32)
+    got = np.asarray(jax.jit(jax.vmap(e))(obs, goal))
+    np.testing.assert_allclose(got, _numpy_actor(params, obs, goal), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(e.apply(e.params, obs, goal)), got, atol=1e-6)
+
+
+def test_save_overwrites_atomically(tmp_path):
+    d, _ = _tiny_expert_dir(tmp_path)
+    d2, _ = _tiny_expert_dir(tmp_path)  # same path again: replaced, no .tmp/.old left behind
+    assert d == d2 and sorted(os.listdir(tmp_path)) == ["tiny"]
+
+
+def test_shipped_experts_load_and_report_success():
+    shipped = ex.available()
+    assert "fetch_reach" in shipped
+    for t in shipped:
+        m = json.load(open(os.path.join(ex.shipped_path(t), ex.MANIFEST)))
+        for k in ("algo", "trained_env_steps", "seed", "train_wall_s", "physics", "model", "command", "success"):
+            assert k in m, (t, k)
+        assert m["success"]["episodes"] >= 1000
+        size = sum(os.path.getsize(os.path.join(r, f)) for r, _, fs in os.walk(ex.shipped_path(t)) for f in fs)
+        assert size < 5e6, (t, size)
+
+
+def test_reach_expert_succeeds_in_graph(native_envs):
+    env = native_envs("fetch_reach")
+    e = ex.load("fetch_reach", env=env)
+    rate = ex.success_rate(env, e, 64, seed=123)
+    assert rate >= 0.95, rate
+
+
+def test_point2d_scripted_solves_it():
+    assert ex.success_rate(Point2D(), ex.resolve("point2d", "scripted"), 200, seed=1) == 1.0
+
+
+def test_missing_expert_errors(tmp_path, monkeypatch):
+    monkeypatch.setattr(ex, "EXPERT_DIR", str(tmp_path / "none"))
+    with pytest.raises(ex.ExpertError, match=r"no expert shipped for task 'fetch_slide'.*--expert scripted.*--algo her"):
+        ex.load("fetch_slide")
+    with pytest.raises(ex.ExpertError, match=r"fetch_reach: no expert at .*manifest.json missing"):
+        ex.load("fetch_reach", str(tmp_path))
+    with pytest.raises(ex.ExpertError, match="no scripted controller"):
+        ex.resolve("hand_block", "scripted")
+
+
+def test_corrupt_or_incompatible_expert_errors(tmp_path):
+    d, _ = _tiny_expert_dir(tmp_path)
+    with pytest.raises(ex.ExpertError, match=r"trained for 'point2d', not 'fetch_reach'"):
+        ex.load("fetch_reach", d)
+
+    class Wide(Point2D):
+        observation_size = 3
+
+    with pytest.raises(ex.ExpertError, match="sizes"):
+        ex.load("point2d", d, env=Wide())
+    bad = str(tmp_path / "bad")
+    shutil.copytree(d, bad)
+    for root, _, files in os.walk(os.path.join(bad, ex.PARAMS)):
+        for f in files:
+            open(os.path.join(root, f), "wb").write(b"garbage")
+    with pytest.raises(ex.ExpertError, match=r"point2d: expert checkpoint .*bad/params is unreadable or corrupt"):
+        ex.load("point2d", bad)
+    open(os.path.join(bad, ex.MANIFEST), "w").write("{not json")
+    with pytest.raises(ex.ExpertError, match=r"point2d: expert manifest .* is corrupt"):
+        ex.load("point2d", bad)
+
+
+def test_noisy_demonstrator():
+    base = lambda o, g: jnp.zeros(o.shape[:-1] + (4,))
+    o = jnp.zeros((20000, 3))
+    key = jax.random.PRNGKey(0)
+    assert np.all(np.asarray(ex.noisy(base, 0.0, 0.03)(o, o, key)) == 0)
+    u = np.asarray(jax.jit(ex.noisy(base, 0.2, 0.03))(o, o, key))
+    hit = np.any(u != 0, axis=-1)
+    assert abs(hit.mean() - 0.2) < 0.015
+    assert abs(u[hit].std() - 0.03) < 0.002
+    np.testing.assert_array_equal(u, np.asarray(jax.jit(ex.noisy(base, 0.2, 0.03))(o, o, key)))  # seeded
+    assert not np.array_equal(u, np.asarray(ex.noisy(base, 0.2, 0.03)(o, o, jax.random.PRNGKey(1))))
+    with pytest.raises(ValueError, match=r"probability must be in \[0, 1\]"):
+        ex.noisy(base, 1.5, 0.03)
+
+
+def test_cli_eval_and_errors(capsys):
+    assert ex.main(["eval", "point2d", "--expert", "scripted", "--episodes", "50"]) == 0
+    assert "success 1.0000 over 50" in capsys.readouterr().out
+    assert ex.main(["eval", "nope"]) == 2
+    assert "unknown task 'nope'" in capsys.readouterr().err
