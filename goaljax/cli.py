@@ -6,14 +6,14 @@ import argparse
 import dataclasses
 import typing
 
-from goaljax.config import Config, DDPGConfig, EnvConfig, RunConfig
+from goaljax.config import Config, DDPGConfig, EnvConfig, GoalConfig, RunConfig
 
-SECTIONS = (("env", EnvConfig), ("ddpg", DDPGConfig), ("run", RunConfig))
+SECTIONS = (("env", EnvConfig), ("ddpg", DDPGConfig), ("run", RunConfig), ("goal", GoalConfig))
 
 
 def build_parser(prog: str = "python -m goaljax.train") -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=prog, formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-                                description="Train DDPG+HER (and, soon, GoAL) on a goaljax task.")
+                                description="Train GoAL, DDPG+HER, DDPG or DDPG+Demo on a goaljax task.")
     for section, cls in SECTIONS:
         g = p.add_argument_group(section)
         hints = typing.get_type_hints(cls)

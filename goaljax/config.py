@@ -10,7 +10,8 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Optional
 
-ALGOS = ("her", "ddpg")
+ALGOS = ("goal", "her", "ddpg", "ddpg_demo")
+CONFIDENCES = ("bayesian", "quantile", "none")
 
 
 def _f(default, help: str, **kw):
@@ -49,7 +50,8 @@ class DDPGConfig:
 
 @dataclass(frozen=True)
 class RunConfig:
-    algo: str = _f("her", "algorithm: her (DDPG+HER) or ddpg (no relabeling)")
+    algo: str = _f("goal", "algorithm: goal (GoAL), her (DDPG+HER), ddpg (no relabeling), "
+                           "ddpg_demo (DDPG+HER+demos, Nair et al.)")
     total_env_steps: int = _f(200_000, "training env steps per seed")
     seed: int = _f(0, "first seed; seeds are seed .. seed+num_seeds-1")
     num_seeds: int = _f(1, "seeds run together in ONE program (vmap)")
@@ -62,17 +64,52 @@ class RunConfig:
 
 
 @dataclass(frozen=True)
+class GoalConfig:
+    expert: str = _f("shipped", "demonstrator: shipped (the package's expert for the task), scripted, or a PATH")
+    confidence: str = _f("bayesian", "imitator confidence: bayesian (MC dropout, Eq. 6), quantile (Eqs. 4-5), "
+                                     "none (query failed episodes at random)")
+    num_dropout_masks: int = _f(500, "dropout masks D for bayesian confidence (paper: 500; grid 100/500/1000)")
+    dropout: float = _f(0.1, "imitator dropout probability, before every weight layer")
+    query_budget: Optional[int] = _f(None, "queries per run (default: Fetch/point2d 20, Hand 50)")
+    query_threshold: Optional[float] = _f(None, "t_qry: query when C >= t_qry (default: calibrated per task "
+                                                "and confidence, README; paper: Fetch 0.32/0.43, Hand 0.58/0.27)")
+    query_candidates: int = _f(2, "failed episodes scored per iteration (picked at random)")
+    max_queries_per_iter: int = _f(1, "queries per iteration at most (highest C first)")
+    score_steps: int = _f(10, "evenly spaced steps per episode whose confidence is averaged (0: all H)")
+    relabel_window: float = _f(0.5, "expert relabeling window N as a fraction of H (paper: 0.5)")
+    imitator_hidden: int = _f(256, "imitator hidden units")
+    imitator_layers: int = _f(3, "imitator hidden layers (weight layers = layers + 1)")
+    imitator_lr: float = _f(1e-3, "imitator Adam learning rate")
+    imitator_batch: int = _f(256, "imitator minibatch")
+    imitator_epochs: int = _f(50, "epochs of Omega owed per new demonstration")
+    imitator_steps: int = _f(40, "imitator steps per iteration while epochs are owed (static cost)")
+    q_filter_eta: str = _f("0.015", "Q-filter margin eta, or off")
+    lambda2: float = _f(0.003, "weight of the imitation loss L_e (lambda1 = 1)")
+    lambda2_decay: float = _f(0.98, "lambda2 is multiplied by this every lambda2_every episodes")
+    lambda2_every: int = _f(500, "episodes between lambda2 decays")
+    pgs: bool = _f(True, "prioritized goal sampling (Eq. 7)")
+    demo_noise_prob: float = _f(0.0, "imperfect demonstrator: probability rho of noising an action (Sec. 5.4.4)")
+    demo_noise_std: float = _f(0.03, "imperfect demonstrator: noise std sigma")
+    num_demos: Optional[int] = _f(None, "ddpg_demo: demonstrations collected up front (default Fetch 128, Hand 400)")
+    demo_batch: int = _f(128, "ddpg_demo: demo minibatch per update (baselines demo_batch_size)")
+    bc_weight: float = _f(7.8, "ddpg_demo: weight of the summed BC loss relative to the mean Q loss "
+                               "(baselines aux_loss_weight / prm_loss_weight = 0.0078 / 0.001)")
+
+
+@dataclass(frozen=True)
 class Config:
     env: EnvConfig = field(default_factory=EnvConfig)
     ddpg: DDPGConfig = field(default_factory=DDPGConfig)
     run: RunConfig = field(default_factory=RunConfig)
+    goal: GoalConfig = field(default_factory=GoalConfig)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
     @staticmethod
     def from_dict(d: dict) -> "Config":
-        return Config(EnvConfig(**d["env"]), DDPGConfig(**d["ddpg"]), RunConfig(**d["run"]))
+        return Config(EnvConfig(**d["env"]), DDPGConfig(**d["ddpg"]), RunConfig(**d["run"]),
+                      GoalConfig(**d.get("goal", {})))
 
 
 class ConfigError(ValueError):
@@ -115,3 +152,44 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"--noise_eps must be >= 0, got {d.noise_eps}")
     if d.gamma is not None and not 0 < d.gamma < 1:
         raise ConfigError(f"--gamma must be in (0, 1), got {d.gamma}")
+    validate_goal(cfg)
+
+
+def validate_goal(cfg: Config) -> None:
+    g = cfg.goal
+    if g.confidence not in CONFIDENCES:
+        raise ConfigError(f"unknown confidence {g.confidence!r}; valid: {', '.join(CONFIDENCES)}")
+    positive = {"num_dropout_masks": g.num_dropout_masks, "query_candidates": g.query_candidates,
+                "max_queries_per_iter": g.max_queries_per_iter, "imitator_hidden": g.imitator_hidden,
+                "imitator_layers": g.imitator_layers, "imitator_batch": g.imitator_batch,
+                "lambda2_every": g.lambda2_every, "demo_batch": g.demo_batch}
+    for k, v in positive.items():
+        if v <= 0:
+            raise ConfigError(f"--{k} must be positive, got {v}")
+    nonneg = {"score_steps": g.score_steps, "imitator_epochs": g.imitator_epochs,
+              "imitator_steps": g.imitator_steps, "lambda2": g.lambda2, "demo_noise_std": g.demo_noise_std,
+              "bc_weight": g.bc_weight}
+    if g.query_budget is not None:
+        nonneg["query_budget"] = g.query_budget
+    if g.num_demos is not None:
+        if g.num_demos <= 0:
+            raise ConfigError(f"--num_demos must be positive, got {g.num_demos}")
+    for k, v in nonneg.items():
+        if v < 0:
+            raise ConfigError(f"--{k} must be >= 0, got {v}")
+    for k in ("dropout", "demo_noise_prob", "lambda2_decay"):
+        if not 0 <= getattr(g, k) <= 1:
+            raise ConfigError(f"--{k} must be in [0, 1], got {getattr(g, k)}")
+    if g.dropout >= 1:
+        raise ConfigError(f"--dropout must be < 1, got {g.dropout}")
+    if not 0 < g.relabel_window <= 1:
+        raise ConfigError(f"--relabel_window must be in (0, 1] (a fraction of H), got {g.relabel_window}")
+    if not g.imitator_lr > 0:
+        raise ConfigError(f"--imitator_lr must be positive, got {g.imitator_lr}")
+    if str(g.q_filter_eta).lower() != "off":
+        try:
+            eta = float(g.q_filter_eta)
+        except ValueError:
+            eta = -1.0
+        if not eta >= 0:
+            raise ConfigError(f"--q_filter_eta must be a number >= 0 or 'off', got {g.q_filter_eta!r}")

@@ -4,7 +4,8 @@ critic: y = clip(r + γ Q'(o2, g, π'(o2, g)), −1/(1−γ), 0);  L_Q = mean (y
 actor:  L_π = −mean Q(o, g, π(o, g)) + action_l2 · mean (π(o, g) / max_u)²  [+ extra]
 
 ``extra_actor_loss`` is the seam for GoAL's imitation term (Eq. 1): a function of
-(actor output on the batch, batch, aux) returning a scalar added to L_π.
+(actor params, actor output on the batch, normalized obs, normalized goals, aux)
+returning a scalar added to L_π, or (scalar, metrics dict).
 """
 
 from __future__ import annotations
@@ -63,12 +64,20 @@ def critic_loss(critic_params, nets: Nets, o, g, u, y):
 
 def actor_loss(actor_params, critic_params, nets: Nets, o, g, action_l2: float,
                extra: Optional[Callable] = None, aux=None):
+    return actor_loss_aux(actor_params, critic_params, nets, o, g, action_l2, extra, aux)[0]
+
+
+def actor_loss_aux(actor_params, critic_params, nets: Nets, o, g, action_l2: float,
+                   extra: Optional[Callable] = None, aux=None):
     pi = nets.actor.apply(actor_params, o, g)
     loss = -jnp.mean(nets.critic.apply(critic_params, o, g, pi)) + action_l2 * jnp.mean(
         (pi / nets.actor.max_u) ** 2)
+    metrics = {}
     if extra is not None:
-        loss = loss + extra(pi, o, g, aux)
-    return loss
+        out = extra(actor_params, pi, o, g, aux)
+        extra_loss, metrics = out if isinstance(out, tuple) else (out, {})
+        loss = loss + extra_loss
+    return loss, metrics
 
 
 def prepare(batch: Transition, o_norm: nz.Normalizer, g_norm: nz.Normalizer, clip_obs: float, norm_clip: float):
@@ -85,12 +94,13 @@ def update(p: Params, nets: Nets, batch: Transition, o_norm, g_norm, *, gamma: f
     pi2 = nets.actor.apply(p.target_actor, o2, g)
     y = td_target(batch.r, nets.critic.apply(p.target_critic, o2, g, pi2), gamma)
     lq, gq = jax.value_and_grad(critic_loss)(p.critic, nets, o, g, batch.u, y)
-    lp, gp = jax.value_and_grad(actor_loss)(p.actor, p.critic, nets, o, g, action_l2, extra_actor_loss, aux)
+    (lp, extra_m), gp = jax.value_and_grad(actor_loss_aux, has_aux=True)(
+        p.actor, p.critic, nets, o, g, action_l2, extra_actor_loss, aux)
     uq, critic_opt = nets.critic_tx.update(gq, p.critic_opt, p.critic)
     up, actor_opt = nets.actor_tx.update(gp, p.actor_opt, p.actor)
     p = p.replace(critic=optax.apply_updates(p.critic, uq), actor=optax.apply_updates(p.actor, up),
                   critic_opt=critic_opt, actor_opt=actor_opt)
-    return p, {"critic_loss": lq, "actor_loss": lp}
+    return p, {"critic_loss": lq, "actor_loss": lp, **extra_m}
 
 
 def polyak_update(p: Params, polyak: float) -> Params:

@@ -61,21 +61,37 @@ def add(buf: Buffer, eps: Episodes) -> Buffer:
 
 
 def sample_transition(buf: Buffer, key: jax.Array, future_p: float,
-                      compute_reward: Callable) -> Transition:
-    """One transition (single example; vmap over keys for a batch)."""
+                      compute_reward: Callable, prio=None) -> Transition:
+    """One transition (single example; vmap over keys for a batch).
+
+    ``prio`` (capacity, H+1): GoAL's prioritized goal sampling (Eq. 7): the future step
+    t' ∈ {t+1, ..., H} is drawn with probability prio[ep, t'] / Σ_{j>t} prio[ep, j]
+    instead of uniformly."""
     horizon = buf.data.u.shape[1]
     k_ep, k_t, k_her, k_fut = jax.random.split(key, 4)
     ep = jax.random.randint(k_ep, (), 0, jnp.maximum(buf.size, 1))
     t = jax.random.randint(k_t, (), 0, horizon)
     d = jax.tree.map(lambda x: x[ep], buf.data)
     # t' = t + 1 + floor(U · (H − t)) ∈ {t+1, ..., H}
-    future_t = t + 1 + jnp.floor(jax.random.uniform(k_fut) * (horizon - t)).astype(jnp.int32)
+    if prio is None:
+        future_t = t + 1 + jnp.floor(jax.random.uniform(k_fut) * (horizon - t)).astype(jnp.int32)
+    else:
+        j = jnp.arange(horizon + 1)
+        future_t = jax.random.categorical(k_fut, jnp.where(j > t, jnp.log(prio[ep]), -jnp.inf))
     relabel = jax.random.uniform(k_her) < future_p
     g = jnp.where(relabel, d.ag[future_t], d.g)
     ag2 = d.ag[t + 1]
     return Transition(d.obs[t], d.obs[t + 1], ag2, g, d.u[t], compute_reward(ag2, g))
 
 
-def sample(buf: Buffer, key: jax.Array, batch_size: int, future_p: float, compute_reward) -> Transition:
+def sample(buf: Buffer, key: jax.Array, batch_size: int, future_p: float, compute_reward,
+           prio=None) -> Transition:
     keys = jax.random.split(key, batch_size)
-    return jax.vmap(lambda k: sample_transition(buf, k, future_p, compute_reward))(keys)
+    return jax.vmap(lambda k: sample_transition(buf, k, future_p, compute_reward, prio))(keys)
+
+
+def pgs_probabilities(prio_row, t: int):
+    """Eq. 7 for one episode: P(t' = j | t) over j = 0..H (zero for j ≤ t)."""
+    j = jnp.arange(prio_row.shape[0])
+    w = jnp.where(j > t, prio_row, 0.0)
+    return w / w.sum()

@@ -21,6 +21,7 @@ from goaljax.config import Config, ConfigError, validate
 
 CONFIG = "config.json"
 METRICS = "metrics.jsonl"
+QUERIES = "queries.jsonl"  # goals of the queried episodes (python -m goaljax.plot --coverage)
 CKPT = "checkpoints"
 
 
@@ -50,6 +51,13 @@ def resolve(argv=None) -> Config:
             run = dataclasses.replace(run, total_env_steps=r.total_env_steps)
         cfg = dataclasses.replace(saved, run=run)
     validate(cfg)
+    if cfg.run.algo in ("goal", "ddpg_demo"):
+        from goaljax import expert
+
+        try:  # reads the expert's files only: a missing one fails here, before any compile
+            expert.resolve(cfg.env.task, cfg.goal.expert)
+        except expert.ExpertError as e:
+            raise ConfigError(f"--algo {cfg.run.algo} needs a demonstrator: {e}")
     if cfg.run.logdir is None:
         cfg = dataclasses.replace(cfg, run=dataclasses.replace(
             cfg.run, logdir=os.path.join("runs", f"{cfg.env.task}-{cfg.run.algo}-{cfg.run.seed}")))
@@ -103,11 +111,11 @@ def run(cfg: Config) -> int:
     import orbax.checkpoint as ocp
 
     from goaljax.envs import make
-    from goaljax.trainer import make_trainer
 
     e, r = cfg.env, cfg.run
     env = make(e.task, e.physics, model=e.model, num_threads=e.num_threads)
-    tr = make_trainer(cfg, env)
+    tr = build_trainer(cfg, env)
+    goal_algo = r.algo in ("goal", "ddpg_demo")
     per_iter = e.num_envs * env.episode_length
     n_chunks = math.ceil(math.ceil(r.total_env_steps / per_iter) / r.eval_every)
     total = n_chunks * r.eval_every * per_iter
@@ -140,6 +148,7 @@ def run(cfg: Config) -> int:
                   "pass a larger --total_env_steps to continue", file=sys.stderr)
             return 0
         _truncate_metrics(os.path.join(d, METRICS), start_chunk)
+        _truncate_metrics(os.path.join(d, QUERIES), start_chunk)
         print(f"resumed {d} at chunk {start_chunk} ({start_chunk * r.eval_every * per_iter:,} env steps/seed)",
               file=sys.stderr)
     else:
@@ -171,15 +180,21 @@ def run(cfg: Config) -> int:
         with open(os.path.join(d, METRICS), "a") as f:
             for i, s in enumerate(seeds):
                 row = {"seed": s, "env_steps": steps, "success_rate": float(m["eval_success"][i]),
-                       "queries_used": 0, "wall_s": round(wall, 3), "chunk": ci + 1,
+                       "queries_used": int(m["queries_used"][i]) if goal_algo else 0,
+                       "wall_s": round(wall, 3), "chunk": ci + 1,
                        "iteration": (ci + 1) * r.eval_every,
                        "train_success": float(m["train_success"][i].mean()),
                        "critic_loss": float(m["critic_loss"][i].mean()),
                        "actor_loss": float(m["actor_loss"][i].mean())}
+                if goal_algo:
+                    row.update(goal_metrics(m, i))
                 f.write(json.dumps(row) + "\n")
                 if tb is not None:
-                    for k in ("success_rate", "train_success", "critic_loss", "actor_loss"):
-                        tb.add_scalar(f"seed{s}/{k}", row[k], steps)
+                    for k, v in row.items():
+                        if k not in ("seed", "env_steps", "chunk", "iteration") and v is not None:
+                            tb.add_scalar(f"seed{s}/{k}", v, steps)
+        if r.algo == "goal":
+            _write_queries(os.path.join(d, QUERIES), m, seeds, ci, r.eval_every, per_iter)
         if (ci + 1) % r.checkpoint_every == 0 or ci + 1 == n_chunks:
             mngr.save(ci + 1, args=ocp.args.Composite(
                 carry=ocp.args.StandardSave(carry), host=ocp.args.JsonSave({"chunk": ci + 1, "wall_s": wall})))
@@ -189,6 +204,56 @@ def run(cfg: Config) -> int:
         tb.close()
     mngr.close()
     return 0
+
+
+def build_trainer(cfg: Config, env):
+    """DDPG(+HER) Trainer, or the GoAL / DDPG+Demo trainer around it (with its demonstrator)."""
+    from goaljax.trainer import make_trainer
+
+    base = make_trainer(cfg, env)
+    if cfg.run.algo not in ("goal", "ddpg_demo"):
+        return base
+    from goaljax import expert
+    from goaljax.goal import make_goal_trainer
+
+    g = cfg.goal
+    policy = expert.resolve(cfg.env.task, g.expert, env=env)
+    return make_goal_trainer(cfg, env, base, expert.noisy(policy, g.demo_noise_prob, g.demo_noise_std))
+
+
+def _ratio(num, den):
+    den = float(den)
+    return float(num) / den if den > 0 else None
+
+
+def goal_metrics(m, i) -> dict:
+    """Per-seed GoAL metrics of one chunk (sums over its iterations turned into means)."""
+    import numpy as np
+
+    out = {"imitation_loss": float(np.mean(m["imitation_loss"][i])),
+           "q_filter_pass": float(np.mean(m["q_filter_pass"][i])),
+           "imitator_loss": _ratio(np.sum(m["imitator_loss_sum"][i]), np.sum(m["imitator_steps"][i])),
+           "lambda2": float(m["lambda2"][i][-1])}
+    if "queries" in m:
+        out.update({
+            "queries_chunk": int(np.sum(m["queries"][i])),
+            "conf_queried": _ratio(np.sum(m["conf_queried_sum"][i]), np.sum(m["conf_queried_n"][i])),
+            "conf_not_queried": _ratio(np.sum(m["conf_other_sum"][i]), np.sum(m["conf_other_n"][i])),
+            "demo_success": _ratio(np.sum(m["demo_success_sum"][i]), np.sum(m["queries"][i])),
+            "quantile_crossing": float(np.mean(m["quantile_crossing"][i]))})
+    return out
+
+
+def _write_queries(path, m, seeds, ci, every, per_iter) -> None:
+    import numpy as np
+
+    goals, mask = np.asarray(m["query_goals"]), np.asarray(m["query_mask"])  # (S, K, cap, G), (S, K, cap)
+    with open(path, "a") as f:
+        for i, s in enumerate(seeds):
+            for k, j in zip(*np.nonzero(mask[i])):
+                it = ci * every + int(k) + 1
+                f.write(json.dumps({"seed": s, "chunk": ci + 1, "iteration": it, "env_steps": it * per_iter,
+                                    "goal": [round(float(x), 5) for x in goals[i, k, j]]}) + "\n")
 
 
 def _truncate_metrics(path: str, chunk: int) -> None:

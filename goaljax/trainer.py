@@ -81,6 +81,11 @@ class Trainer:
     # ----- stages ------------------------------------------------------------------
     def rollout(self, c: Carry, key, n: int, policy):
         """n episodes of H steps from fresh resets; returns Episodes and final success."""
+        eps, s_T = self.rollout_states(c, key, n, policy)
+        return eps, s_T.success
+
+    def rollout_states(self, c: Carry, key, n: int, policy):
+        """As ``rollout``, returning the final env states (success, init_physics) instead."""
         e = self.env
         k_reset, k_steps = jax.random.split(key)
         s = jax.vmap(e.reset)(jax.random.split(k_reset, n))
@@ -96,10 +101,14 @@ class Trainer:
             obs=jnp.concatenate([sw(obs), s_T.obs[:, None]], 1),
             ag=jnp.concatenate([sw(ag), s_T.achieved_goal[:, None]], 1),
             g=s_T.desired_goal, u=sw(u))
-        return eps, s_T.success
+        return eps, s_T
 
     def collect(self, c: Carry, key):
-        return self.rollout(c, key, self.cfg.env.num_envs, lambda o, g, k: self.explore(c, o, g, k))
+        eps, s_T = self.collect_states(c, key)
+        return eps, s_T.success
+
+    def collect_states(self, c: Carry, key):
+        return self.rollout_states(c, key, self.cfg.env.num_envs, lambda o, g, k: self.explore(c, o, g, k))
 
     def store(self, c: Carry, eps: replay.Episodes, key) -> Carry:
         """Add to the buffer; update the normalizers with HER-sampled transitions of the
@@ -151,6 +160,6 @@ class Trainer:
 def make_trainer(cfg: Config, env, extra_actor_loss=None) -> Trainer:
     d = cfg.ddpg
     gamma = d.gamma if d.gamma is not None else 1.0 - 1.0 / env.episode_length
-    future_p = 1.0 - 1.0 / (1.0 + d.replay_k) if cfg.run.algo == "her" else 0.0
+    future_p = 1.0 - 1.0 / (1.0 + d.replay_k) if cfg.run.algo != "ddpg" else 0.0  # HER in her/goal/ddpg_demo
     nets = ddpg.make_nets(env.action_size, d.hidden, d.layers, d.actor_lr, d.critic_lr)
     return Trainer(cfg, env, nets, gamma, future_p, extra_actor_loss)

@@ -11,7 +11,7 @@ from goaljax import train, trainer
 from goaljax.config import Config, DDPGConfig, EnvConfig, RunConfig
 from goaljax.envs import make
 
-SMALL = ["--task", "point2d", "--num_envs", "8", "--eval_every", "2", "--eval_episodes", "16",
+SMALL = ["--task", "point2d", "--algo", "her", "--num_envs", "8", "--eval_every", "2", "--eval_episodes", "16",
          "--buffer_episodes", "200", "--n_batches", "4", "--hidden", "32"]
 
 
@@ -50,6 +50,25 @@ def test_resume_equals_uninterrupted_run(tmp_path, capsys):
     assert os.listdir(os.path.join(a, "tb"))
 
 
+GOAL_SMALL = ["--task", "point2d", "--algo", "goal", "--expert", "scripted", "--num_envs", "8", "--eval_every", "2",
+              "--eval_episodes", "16", "--buffer_episodes", "200", "--n_batches", "4", "--hidden", "32",
+              "--imitator_hidden", "32", "--num_dropout_masks", "20", "--imitator_steps", "4", "--query_budget", "3"]
+
+
+@pytest.mark.timeout(600)
+def test_goal_resume_equals_uninterrupted_run(tmp_path, capsys):
+    a, b = str(tmp_path / "a"), str(tmp_path / "b")
+    assert run_cli(GOAL_SMALL + ["--total_env_steps", "1600", "--logdir", a], capsys)[0] == 0
+    assert run_cli(["--resume", a, "--total_env_steps", "3200"], capsys)[0] == 0
+    assert run_cli(GOAL_SMALL + ["--total_env_steps", "3200", "--logdir", b], capsys)[0] == 0
+    rows = lambda d, f: [{k: v for k, v in json.loads(l).items() if k != "wall_s"} for l in open(os.path.join(d, f))]
+    ra, rb = rows(a, "metrics.jsonl"), rows(b, "metrics.jsonl")
+    assert len(ra) == 4 and ra == rb
+    assert ra[-1]["queries_used"] == 3 and {"imitation_loss", "q_filter_pass", "conf_queried"} <= set(ra[0])
+    qa = rows(a, "queries.jsonl")
+    assert len(qa) == 3 and qa == rows(b, "queries.jsonl")
+
+
 @pytest.mark.timeout(600)
 def test_num_seeds_run_in_one_program(tmp_path, capsys):
     d = str(tmp_path / "s")
@@ -68,7 +87,17 @@ def test_num_seeds_run_in_one_program(tmp_path, capsys):
 
 @pytest.mark.parametrize("args, msg", [
     (["--task", "fetch_pusj"], "unknown task 'fetch_pusj'; valid: fetch_reach"),
-    (["--algo", "sac"], "unknown algo 'sac'; valid: her, ddpg"),
+    (["--algo", "sac"], "unknown algo 'sac'; valid: goal, her, ddpg, ddpg_demo"),
+    (["--confidence", "ensemble"], "unknown confidence 'ensemble'; valid: bayesian, quantile, none"),
+    (["--q_filter_eta", "big"], "--q_filter_eta must be a number >= 0 or 'off', got 'big'"),
+    (["--relabel_window", "0"], "--relabel_window must be in (0, 1] (a fraction of H), got 0.0"),
+    (["--query_budget", "-1"], "--query_budget must be >= 0, got -1"),
+    (["--demo_noise_prob", "2"], "--demo_noise_prob must be in [0, 1], got 2.0"),
+    (["--task", "fetch_slide", "--algo", "goal"],
+     "--algo goal needs a demonstrator: no expert shipped for task 'fetch_slide'"),
+    (["--task", "hand_block"], "unknown task 'hand_block'"),
+    (["--expert", "/nonexistent/expert"], "--algo goal needs a demonstrator: fetch_reach: no expert at /nonexistent/expert"),
+    (["--task", "point2d", "--algo", "ddpg_demo"], "--algo ddpg_demo needs a demonstrator: no expert shipped for task 'point2d'"),
     (["--physics", "bullet"], "unknown physics 'bullet'; valid: auto, mjx, native"),
     (["--num_envs", "0"], "--num_envs must be positive, got 0"),
     (["--total_env_steps", "-5"], "--total_env_steps must be positive, got -5"),

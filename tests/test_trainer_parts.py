@@ -113,7 +113,7 @@ def test_critic_and_actor_losses_by_hand():
     qpi = 0.5 * np.array([1, 2]) - np.array([0.5, -1.0]) + 2 * pi + 0.1
     want = -qpi.mean() + 1.0 * (pi ** 2).mean()
     assert float(ddpg.actor_loss(ap, cp, nets, o, g, 1.0)) == pytest.approx(want, rel=1e-6)
-    extra = lambda p, o, g, aux: 10.0 * jnp.mean(p)
+    extra = lambda params, p, o, g, aux: 10.0 * jnp.mean(p)
     assert float(ddpg.actor_loss(ap, cp, nets, o, g, 1.0, extra)) == pytest.approx(want + 10 * pi.mean(), rel=1e-6)
 
 

@@ -1,0 +1,476 @@
+"""GoAL (Goal-driven Active Learning) and the DDPG+Demo baseline, inside the jitted iteration.
+
+One GoAL iteration (DESIGN.md "data flow"; paper Algorithm 1):
+
+1. collect   DDPG+HER rollouts of ``num_envs`` episodes (trainer.Trainer.collect);
+2. score     ``query_candidates`` failed episodes, picked at random, get
+             C(φ) = 1[failed] · mean_t c(s_t, g)                                (Eq. 3)
+             with c the imitator's Bayesian (Eq. 6) or quantile (Eqs. 4–5) confidence;
+3. query     at most ``max_queries_per_iter`` of them, highest C first, with C ≥ t_qry
+             and budget left (masked triggers: shapes are static); the frozen expert
+             replays each from the episode's own initial physics state toward its goal;
+4. relabel   demos go to Ω; a demo step i is an example for its own goal and for the
+             goals achieved at s_{i+1} … s_{min(i+N, H)}                    (Sec. 4.1.1)
+             (sampled at train time from the stored demo, not materialized);
+             the imitator is fine-tuned: 50 epochs of Ω owed per demo, paid as a fixed
+             ``imitator_steps`` masked steps per iteration;
+5. store     episodes → replay buffer, with PGS priorities ‖π(s_j,g) − f(s_j,g)‖²   (Eq. 7)
+             computed once, when stored (a refresh at sample time would cost H forward
+             passes of both nets per sampled transition: ~50× the update's forward work);
+6. update    DDPG updates on HER(+PGS) minibatches from R; actor loss
+             L^D = λ1 L + λ2 L_e, L_e on the same minibatch, Q-filtered         (Eqs. 1–2)
+7. anneal    λ2 = λ2_0 · 0.98^(episodes // 500)                                   (Sec. 5.1)
+
+``--algo ddpg_demo`` (Nair et al. 2018): the same machinery without queries: Ω holds
+``num_demos`` expert episodes collected up front, and the actor gets a Q-filtered
+behaviour-cloning loss on a demo minibatch (baselines' demo mode).
+
+Decisions where the paper is silent (also in the README):
+
+* Before the first demonstration the imitator is untrained: C = +∞ for failed episodes
+  (every early failure may be queried), L_e = 0 and PGS priorities are uniform.
+* A demo that misses its goal keeps its relabeled (achieved-goal) examples but not the
+  examples for the missed goal itself (they would teach a failure).
+* The Q-filter keeps a sample iff Q(s,f,g) > Q(s,π,g) + η|Q(s,π,g)|. The printed formula
+  has the opposite sign, which contradicts the text ("ensure that a transition provided
+  by the demonstrator is significantly better") and Table 2: a large η must ignore demos
+  that are only slightly better.
+* c is averaged over action dimensions, and over ``score_steps`` evenly spaced steps of
+  the episode (all H with ``--score_steps 0``): the mean of Eq. 3, estimated.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable, Optional
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from goaljax import ddpg, replay
+from goaljax.trainer import Carry, Trainer, TRACE_COUNT
+
+QUANTILES = (0.3, 0.5, 0.8)
+
+
+# ----- the imitator f(s, g) ---------------------------------------------------------------
+class Imitator(nn.Module):
+    """4 weight layers (3 hidden × 256 ReLU), tanh output; ``n_out`` heads per action
+    dimension (3 quantiles, else 1). ``masks``: one multiplier per weight layer's input
+    (dropout before every weight layer, Sec. 4.2.2); None = deterministic pass."""
+
+    hidden: int
+    layers: int
+    action_size: int
+    n_out: int = 1
+
+    @nn.compact
+    def __call__(self, o, g, masks=None):
+        x = jnp.concatenate([o, g], -1)
+        for i in range(self.layers + 1):
+            if masks is not None:
+                x = x * masks[i]
+            last = i == self.layers
+            x = nn.Dense(self.action_size * self.n_out if last else self.hidden)(x)
+            if not last:
+                x = nn.relu(x)
+        return jnp.tanh(x).reshape(x.shape[:-1] + (self.n_out, self.action_size))
+
+
+def layer_widths(imitator: Imitator, in_size: int) -> list[int]:
+    return [in_size] + [imitator.hidden] * imitator.layers
+
+
+def dropout_masks(key, widths, batch_shape, p: float):
+    """Inverted-dropout multipliers (keep prob 1−p, scaled by 1/(1−p)), one per layer."""
+    keys = jax.random.split(key, len(widths))
+    return [jax.random.bernoulli(k, 1.0 - p, batch_shape + (w,)).astype(jnp.float32) / (1.0 - p)
+            for k, w in zip(keys, widths)]
+
+
+def bayesian_confidence(imitator: Imitator, params, o, g, masks):
+    """Eq. 6: c = E_j[(f^{d_j}(s,g) − p)²], p = E_j f^{d_j}; averaged over action dims.
+    ``masks[l]``: (D, n, width_l). Returns (n,)."""
+    out = jax.vmap(lambda m: imitator.apply(params, o, g, m)[..., 0, :])(masks)  # (D, n, A)
+    return jnp.mean((out - out.mean(0)) ** 2, axis=(0, -1))
+
+
+def quantile_confidence(q_out):
+    """Sec. 4.2.1: c = |f_{0.8} − f_{0.3}|, averaged over action dims. q_out: (n, 3, A)."""
+    return jnp.mean(jnp.abs(q_out[..., 2, :] - q_out[..., 0, :]), -1)
+
+
+def pinball(err, q):
+    """Eq. 5: ρ(ε, q) = q·ε if ε ≥ 0 else (q − 1)·ε, with ε = f − a as printed.
+    (With ε = f − a the head fitted at q sits at the (1−q) quantile of a; we use ε = a − f
+    in ``imitator_loss`` so that head q is the q-quantile, which is what Sec. 4.2.1 means.)"""
+    return jnp.where(err >= 0, q * err, (q - 1.0) * err)
+
+
+def crossing_rate(q_out):
+    """Fraction of (example, action dim) where the quantile heads are not ordered."""
+    q3, q5, q8 = q_out[..., 0, :], q_out[..., 1, :], q_out[..., 2, :]
+    return jnp.mean(((q3 > q5) | (q5 > q8)).astype(jnp.float32))
+
+
+def q_filter_mask(q_demo, q_pi, eta: float):
+    """Sec. 4.1's Q-filter: keep iff Q(s,f,g) > Q(s,π,g) + η|Q(s,π,g)| (the sign the text
+    and Table 2 imply; the printed formula has it the other way, see the module doc)."""
+    return q_demo > q_pi + eta * jnp.abs(q_pi)
+
+
+# ----- Ω: demonstrations, relabeled within a window at sample time --------------------------
+@struct.dataclass
+class DemoBuffer:
+    data: replay.Episodes  # leading axis: capacity
+    ok: jax.Array  # (cap,) 1.0 if the demo reached its goal
+    size: jax.Array  # () int32
+
+
+def demo_init(cap, horizon, obs_size, goal_size, action_size) -> DemoBuffer:
+    b = replay.init(cap, horizon, obs_size, goal_size, action_size)
+    return DemoBuffer(b.data, jnp.zeros(cap, jnp.float32), jnp.zeros((), jnp.int32))
+
+
+def demo_add(om: DemoBuffer, eps: replay.Episodes, ok, mask) -> DemoBuffer:
+    """Append the episodes whose ``mask`` is set (masked triggers; the rest are dropped)."""
+    cap = om.ok.shape[0]
+    slot = jnp.where(mask, om.size + jnp.cumsum(mask.astype(jnp.int32)) - 1, cap)  # cap → dropped
+    data = jax.tree.map(lambda a, b: a.at[slot].set(b, mode="drop"), om.data, eps)
+    return DemoBuffer(data, om.ok.at[slot].set(ok, mode="drop"),
+                      jnp.minimum(om.size + mask.sum().astype(jnp.int32), cap))
+
+
+def window_valid(horizon: int, window: int, ok):
+    """Relabel grid of one demo (Fig. 2): cell (i, k) is step i with goal ag[i+k];
+    k = 0 means the demo's own goal (valid iff the demo succeeded), k ≥ 1 valid iff
+    i + k ≤ H, i.e. goals s_{i+1} … s_{min(i+N, H)}. Returns (H, N+1) float."""
+    i = jnp.arange(horizon)[:, None]
+    k = jnp.arange(window + 1)[None, :]
+    return jnp.where(k == 0, ok, (i + k <= horizon).astype(jnp.float32))
+
+
+def demo_entries(om: DemoBuffer, window: int):
+    """Number of (s, a, g) examples in Ω (each filled demo's valid relabel cells)."""
+    H = om.data.u.shape[1]
+    cells = jax.vmap(lambda ok: window_valid(H, window, ok).sum())(om.ok)
+    return jnp.sum(jnp.where(jnp.arange(om.ok.shape[0]) < om.size, cells, 0.0))
+
+
+def demo_sample(om: DemoBuffer, key, batch: int, window: int):
+    """``batch`` examples uniformly over Ω's valid relabel cells: (obs, goal, action)."""
+    H = om.data.u.shape[1]
+    cap = om.ok.shape[0]
+    valid = jax.vmap(lambda ok: window_valid(H, window, ok))(om.ok)  # (cap, H, N+1)
+    w = jnp.where(jnp.arange(cap) < om.size, valid.sum((1, 2)), 0.0)
+    k_d, k_c = jax.random.split(key)
+    d = jax.random.categorical(k_d, jnp.log(w + 1e-30), shape=(batch,))
+    cell = jax.random.categorical(k_c, jnp.log(valid[d].reshape(batch, -1) + 1e-30))
+    i, k = cell // (window + 1), cell % (window + 1)
+    g = jnp.where((k == 0)[:, None], om.data.g[d], om.data.ag[d, jnp.minimum(i + k, H)])
+    return om.data.obs[d, i], g, om.data.u[d, i]
+
+
+# ----- carry and trainer ------------------------------------------------------------------
+@struct.dataclass
+class GoalCarry:
+    base: Carry
+    imitator: Any  # params
+    imitator_opt: Any
+    omega: DemoBuffer
+    prio: jax.Array  # (buffer_episodes, H+1) PGS weights, aligned with base.buffer's slots
+    budget_left: jax.Array  # () int32
+    owed: jax.Array  # () int32 imitator steps still owed
+
+
+@dataclasses.dataclass(frozen=True)
+class GoalTrainer:
+    """GoAL / DDPG+Demo around the DDPG+HER ``Trainer`` (same init/chunk interface)."""
+
+    base: Trainer
+    demonstrator: Callable  # (obs, goal, key) -> action, single example
+    imitator: Imitator
+    imitator_tx: optax.GradientTransformation
+    algo: str  # "goal" | "ddpg_demo"
+    confidence: str  # "bayesian" | "quantile" | "none"
+    threshold: float
+    budget: int
+    window: int
+    eta: Optional[float]  # None: no Q-filter
+    num_demos: int
+
+    @property
+    def cfg(self):
+        return self.base.cfg
+
+    @property
+    def g(self):
+        return self.base.cfg.goal
+
+    # ----- setup -------------------------------------------------------------------
+    def init(self, key) -> GoalCarry:
+        e = self.base.env
+        k_b, k_i, k_d = jax.random.split(key, 3)
+        base = self.base.init(k_b)
+        ip = self.imitator.init(k_i, jnp.zeros((1, e.observation_size)), jnp.zeros((1, e.goal_size)))
+        cap = self.num_demos if self.algo == "ddpg_demo" else self.budget
+        om = demo_init(max(cap, 1), e.episode_length, e.observation_size, e.goal_size, e.action_size)
+        prio = jnp.ones((self.cfg.ddpg.buffer_episodes, e.episode_length + 1), jnp.float32)
+        c = GoalCarry(base, ip, self.imitator_tx.init(ip), om, prio,
+                      jnp.asarray(self.budget if self.algo == "goal" else 0, jnp.int32),
+                      jnp.zeros((), jnp.int32))
+        if self.algo == "ddpg_demo":  # demos collected up front, from fresh resets
+            s = jax.vmap(e.reset)(jax.random.split(k_d, self.num_demos))
+            eps, ok = self.demo_rollout(s, jax.random.fold_in(k_d, 1))
+            c = c.replace(omega=demo_add(om, eps, ok, jnp.ones(self.num_demos, bool)))
+        return c
+
+    # ----- imitator --------------------------------------------------------------------
+    def f(self, ip, no, ng):
+        """The imitator's action (deterministic pass; the median head for quantiles)."""
+        out = self.imitator.apply(ip, no, ng)
+        return out[..., 1, :] if self.confidence == "quantile" else out[..., 0, :]
+
+    def imitator_loss(self, ip, no, ng, a, key):
+        if self.confidence == "quantile":  # Eq. 4, the three heads fitted jointly
+            out = self.imitator.apply(ip, no, ng)
+            qs = jnp.asarray(QUANTILES)[:, None]
+            return jnp.mean(pinball(a[..., None, :] - out, qs))
+        masks = None
+        if self.confidence == "bayesian":  # trained with its dropout on (MC dropout)
+            masks = dropout_masks(key, layer_widths(self.imitator, no.shape[-1] + ng.shape[-1]),
+                                  no.shape[:-1], self.g.dropout)
+        return jnp.mean((self.imitator.apply(ip, no, ng, masks)[..., 0, :] - a) ** 2)
+
+    def train_imitator(self, c: GoalCarry, key):
+        """``imitator_steps`` masked Adam steps on Ω while steps are owed."""
+        b = c.base
+
+        def one(state, xs):
+            ip, opt = state
+            k, i = xs
+            o, gg, a = demo_sample(c.omega, k, self.g.imitator_batch, self.window)
+            no, ng = self.base._inputs(b, o, gg)
+            loss, grad = jax.value_and_grad(self.imitator_loss)(ip, no, ng, a, jax.random.fold_in(k, 7))
+            up, opt2 = self.imitator_tx.update(grad, opt, ip)
+            ip2 = optax.apply_updates(ip, up)
+            on = i < c.owed
+            pick = lambda new, old: jax.tree.map(lambda x, y: jnp.where(on, x, y), new, old)
+            return (pick(ip2, ip), pick(opt2, opt)), jnp.where(on, loss, jnp.nan)
+
+        n = self.g.imitator_steps
+        (ip, opt), losses = jax.lax.scan(one, (c.imitator, c.imitator_opt),
+                                         (jax.random.split(key, n), jnp.arange(n)))
+        paid = jnp.minimum(c.owed, n)
+        lsum = jnp.nansum(losses)
+        return c.replace(imitator=ip, imitator_opt=opt, owed=c.owed - paid), (lsum, paid)
+
+    def confidence_of(self, c: GoalCarry, o, g, key):
+        """c(s, g) for a flat batch of raw obs/goals: (n,), and the quantile crossing rate."""
+        no, ng = self.base._inputs(c.base, o, g)
+        if self.confidence == "bayesian":
+            widths = layer_widths(self.imitator, no.shape[-1] + ng.shape[-1])
+            masks = dropout_masks(key, widths, (self.g.num_dropout_masks, no.shape[0]), self.g.dropout)
+            return bayesian_confidence(self.imitator, c.imitator, no, ng, masks), jnp.zeros(())
+        if self.confidence == "quantile":
+            out = self.imitator.apply(c.imitator, no, ng)
+            return quantile_confidence(out), crossing_rate(out)
+        return jax.random.uniform(key, (no.shape[0],)), jnp.zeros(())  # none: random order
+
+    # ----- query ------------------------------------------------------------------------
+    def demo_rollout(self, s, key):
+        """The demonstrator from states ``s`` (batched), H steps: Episodes and success."""
+        e = self.base.env
+        pol = jax.vmap(self.demonstrator)
+
+        def step(s, k):
+            u = pol(s.obs, s.desired_goal, jax.random.split(k, s.obs.shape[0]))
+            return jax.vmap(e.step)(s, u), (s.obs, s.achieved_goal, u)
+
+        s_T, (obs, ag, u) = jax.lax.scan(step, s, jax.random.split(key, e.episode_length))
+        sw = lambda x: jnp.swapaxes(x, 0, 1)
+        eps = replay.Episodes(obs=jnp.concatenate([sw(obs), s_T.obs[:, None]], 1),
+                              ag=jnp.concatenate([sw(ag), s_T.achieved_goal[:, None]], 1),
+                              g=s_T.desired_goal, u=sw(u))
+        return eps, s_T.success
+
+    def score_and_query(self, c: GoalCarry, eps: replay.Episodes, s_T, key):
+        g = self.g
+        e = self.base.env
+        H = e.episode_length
+        n = eps.g.shape[0]
+        k_pick, k_conf, k_demo = jax.random.split(key, 3)
+        failed = s_T.success < 0.5
+        n_cand = min(g.query_candidates, n)
+        cand = jax.lax.top_k(jnp.where(failed, jax.random.uniform(k_pick, (n,)), -1.0), n_cand)[1]
+        cf = failed[cand]
+        steps = (jnp.linspace(0, H - 1, g.score_steps).round().astype(jnp.int32)
+                 if g.score_steps else jnp.arange(H))
+        o = eps.obs[cand][:, steps].reshape(-1, e.observation_size)
+        gg = jnp.repeat(eps.g[cand], steps.shape[0], 0)
+        conf, cross = self.confidence_of(c, o, gg, k_conf)
+        C = conf.reshape(n_cand, -1).mean(1)  # Eq. 3 (the indicator is applied below)
+        if self.confidence != "none":
+            C = jnp.where(c.omega.size > 0, C, jnp.inf)  # untrained imitator: query early failures
+        thr = self.threshold if self.confidence != "none" else -jnp.inf
+        C_eff = jnp.where(cf, C, -jnp.inf)
+        cap = min(g.max_queries_per_iter, n_cand)
+        order = jnp.argsort(-C_eff)[:cap]
+        r = jnp.arange(cap)
+        trigger = cf[order] & (C_eff[order] >= thr) & (r < c.budget_left)
+        ep = cand[order]
+        phys = jax.tree.map(lambda x: x[ep], s_T.init_physics)
+        s0 = jax.vmap(e.reset_to)(phys, eps.g[ep])
+        demo, ok = self.demo_rollout(s0, k_demo)
+        nq = trigger.sum().astype(jnp.int32)
+        om = demo_add(c.omega, demo, ok, trigger)
+        owed_new = jnp.where(nq > 0, g.imitator_epochs * jnp.ceil(
+            demo_entries(om, self.window) / g.imitator_batch).astype(jnp.int32) * nq, 0)
+        queried_c = jnp.zeros(n_cand, bool).at[order].set(trigger)
+        finite = cf & jnp.isfinite(C)
+        m = {"queries": nq,
+             "conf_queried_sum": jnp.sum(jnp.where(queried_c & finite, C, 0.0)),
+             "conf_queried_n": jnp.sum(queried_c & finite),
+             "conf_other_sum": jnp.sum(jnp.where(~queried_c & finite, C, 0.0)),
+             "conf_other_n": jnp.sum(~queried_c & finite),
+             "demo_success_sum": jnp.sum(jnp.where(trigger, ok, 0.0)),
+             "quantile_crossing": cross,
+             "query_goals": eps.g[ep], "query_mask": trigger}
+        c = c.replace(omega=om, budget_left=c.budget_left - nq, owed=c.owed + owed_new)
+        return c, m
+
+    # ----- store with PGS priorities ------------------------------------------------------
+    def priorities(self, c: GoalCarry, eps: replay.Episodes):
+        """Eq. 7's numerator ‖π(s_j, g) − f(s_j, g)‖² for j = 0..H (uniform before any demo)."""
+        n, H1 = eps.obs.shape[:2]
+        o = eps.obs.reshape(n * H1, -1)
+        gg = jnp.repeat(eps.g, H1, 0)
+        no, ng = self.base._inputs(c.base, o, gg)
+        pi = self.base.nets.actor.apply(c.base.params.actor, no, ng)
+        d = jnp.sum((pi - self.f(c.imitator, no, ng)) ** 2, -1).reshape(n, H1) + 1e-6
+        return jnp.where(c.omega.size > 0, d, jnp.ones_like(d))
+
+    def store(self, c: GoalCarry, eps, key) -> GoalCarry:
+        b = c.base
+        cap = b.buffer.data.g.shape[0]
+        idx = (b.buffer.ptr + jnp.arange(eps.g.shape[0])) % cap
+        prio = c.prio
+        if self.g.pgs and self.algo == "goal":
+            prio = prio.at[idx].set(self.priorities(c, eps))
+        return c.replace(base=self.base.store(b, eps, key), prio=prio)
+
+    # ----- update: DDPG + λ2·L_e (GoAL) or + BC (DDPG+Demo) ----------------------------------
+    def lambda2(self, c: GoalCarry):
+        g = self.g
+        return g.lambda2 * g.lambda2_decay ** (c.base.episodes // g.lambda2_every).astype(jnp.float32)
+
+    def q_filter(self, critic_params, o, g, u_demo, u_pi):
+        if self.eta is None:
+            return jnp.ones(o.shape[0], bool)
+        q_demo = self.base.nets.critic.apply(critic_params, o, g, u_demo)
+        q_pi = self.base.nets.critic.apply(critic_params, o, g, u_pi)
+        return q_filter_mask(q_demo, q_pi, self.eta)
+
+    def extra_loss(self, actor_params, pi, o, g, aux):
+        """Eq. 1 with the Q-filter on the R minibatch (GoAL), or BC on a demo batch (DDPG+Demo)."""
+        if self.algo == "goal":
+            f = aux["f"]
+            keep = self.q_filter(aux["critic"], o, g, f, jax.lax.stop_gradient(pi)) & aux["has_demo"]
+            per = jnp.sum((pi - f) ** 2, -1)
+            le = jnp.sum(jnp.where(keep, per, 0.0)) / jnp.maximum(keep.sum(), 1)
+            return aux["lambda2"] * le, {"imitation_loss": le, "q_filter_pass": keep.mean()}
+        do, dg, du = aux["demo"]
+        dpi = self.base.nets.actor.apply(actor_params, do, dg)
+        keep = self.q_filter(aux["critic"], do, dg, du, jax.lax.stop_gradient(dpi))
+        bc = jnp.sum(jnp.where(keep, jnp.sum((dpi - du) ** 2, -1), 0.0))  # baselines: a sum
+        return self.g.bc_weight * bc, {"imitation_loss": bc / jnp.maximum(keep.sum(), 1),
+                                       "q_filter_pass": keep.mean()}
+
+    def update(self, c: GoalCarry, key):
+        d = self.cfg.ddpg
+        tr = self.base
+        b = c.base
+        prio = c.prio if (self.g.pgs and self.algo == "goal") else None
+        has_demo = c.omega.size > 0
+        lam = self.lambda2(c)
+
+        def one(p, k):
+            k_r, k_d = jax.random.split(k)
+            batch = replay.sample(b.buffer, k_r, d.batch_size, tr.future_p, tr.env.compute_reward, prio=prio)
+            aux = {"critic": p.critic, "has_demo": has_demo, "lambda2": lam}
+            if self.algo == "goal":
+                o, _, g = ddpg.prepare(batch, b.o_norm, b.g_norm, d.clip_obs, d.norm_clip)
+                aux["f"] = jax.lax.stop_gradient(self.f(c.imitator, o, g))
+            else:
+                do, dg, du = demo_sample(c.omega, k_d, self.g.demo_batch, self.window)
+                aux["demo"] = (*tr._inputs(b, do, dg), du)
+            return ddpg.update(p, tr.nets, batch, b.o_norm, b.g_norm, gamma=tr.gamma, action_l2=d.action_l2,
+                               clip_obs=d.clip_obs, norm_clip=d.norm_clip,
+                               extra_actor_loss=self.extra_loss, aux=aux)
+
+        p, losses = jax.lax.scan(one, b.params, jax.random.split(key, d.n_batches))
+        losses = jax.tree.map(jnp.mean, losses)
+        return c.replace(base=b.replace(params=ddpg.polyak_update(p, d.polyak))), losses
+
+    # ----- iteration and chunk ---------------------------------------------------------------
+    def iteration(self, c: GoalCarry, _=None):
+        TRACE_COUNT["iteration"] += 1
+        b = c.base
+        key, k_col, k_q, k_imi, k_store, k_upd = jax.random.split(b.key, 6)
+        eps, s_T = self.base.collect_states(b, k_col)
+        m = {}
+        if self.algo == "goal":
+            c, m = self.score_and_query(c, eps, s_T, k_q)
+        c, (lsum, paid) = self.train_imitator(c, k_imi)
+        c = self.store(c, eps, k_store)
+        c, losses = self.update(c, k_upd)
+        c = c.replace(base=c.base.replace(key=key, iteration=c.base.iteration + 1))
+        m = {**m, "train_success": s_T.success.mean(), "imitator_loss_sum": lsum, "imitator_steps": paid,
+             "lambda2": self.lambda2(c), **losses}
+        return c, m
+
+    def chunk(self, c: GoalCarry):
+        c, m = jax.lax.scan(self.iteration, c, None, self.cfg.run.eval_every)
+        b = c.base
+        key, k_eval = jax.random.split(b.key)
+        m = {**m, "eval_success": self.base.evaluate(b, k_eval),
+             "queries_used": self.budget - c.budget_left if self.algo == "goal" else jnp.zeros((), jnp.int32)}
+        return c.replace(base=b.replace(key=key)), m
+
+
+# ----- construction -----------------------------------------------------------------------------
+# Per-task defaults (paper Sec. 5.1 for budgets and demo counts).
+def task_family(task: str) -> str:
+    return "hand" if task.startswith("hand_") else ("point2d" if task == "point2d" else "fetch")
+
+
+BUDGET = {"fetch": 20, "hand": 50, "point2d": 20}
+NUM_DEMOS = {"fetch": 128, "hand": 400, "point2d": 128}
+# Query thresholds on OUR confidence scale (see README "GoAL threshold calibration"):
+# the paper's values (Fetch 0.32 bayesian / 0.43 quantile, Hand 0.58 / 0.27) are on an
+# unstated scale and are selectable with --query_threshold.
+THRESHOLD = {("fetch", "bayesian"): 0.0, ("fetch", "quantile"): 0.0,
+             ("hand", "bayesian"): 0.0, ("hand", "quantile"): 0.0,
+             ("point2d", "bayesian"): 0.0, ("point2d", "quantile"): 0.0}
+
+
+def parse_eta(v: str) -> Optional[float]:
+    if str(v).lower() == "off":
+        return None
+    return float(v)
+
+
+def make_goal_trainer(cfg, env, base: Trainer, demonstrator: Callable) -> GoalTrainer:
+    g = cfg.goal
+    fam = task_family(env.name)
+    n_out = 3 if g.confidence == "quantile" else 1
+    imitator = Imitator(g.imitator_hidden, g.imitator_layers, env.action_size, n_out)
+    budget = g.query_budget if g.query_budget is not None else BUDGET[fam]
+    thr = g.query_threshold if g.query_threshold is not None else THRESHOLD.get((fam, g.confidence), 0.0)
+    window = max(1, int(round(g.relabel_window * env.episode_length)))
+    num_demos = g.num_demos if g.num_demos is not None else NUM_DEMOS[fam]
+    return GoalTrainer(base, demonstrator, imitator, optax.adam(g.imitator_lr), cfg.run.algo, g.confidence,
+                       float(thr), int(budget), window, parse_eta(g.q_filter_eta), int(num_demos))

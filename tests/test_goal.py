@@ -1,0 +1,209 @@
+"""GoAL pieces against NumPy references and hand-computed values; budget under vmap; point2d end to end."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from goaljax import goal as gl
+from goaljax import replay
+
+
+# ----- confidence --------------------------------------------------------------------------
+def _np_forward(params, x, masks):
+    p = params["params"]
+    n = len(p)
+    for i in range(n):
+        x = x * masks[i]
+        x = x @ np.asarray(p[f"Dense_{i}"]["kernel"]) + np.asarray(p[f"Dense_{i}"]["bias"])
+        if i < n - 1:
+            x = np.maximum(x, 0)
+    return np.tanh(x)
+
+
+def test_bayesian_confidence_matches_numpy():
+    imi = gl.Imitator(hidden=8, layers=2, action_size=2)
+    o, g = np.random.default_rng(0).normal(size=(6, 3)), np.random.default_rng(1).normal(size=(6, 2))
+    params = imi.init(jax.random.PRNGKey(0), jnp.zeros((1, 3)), jnp.zeros((1, 2)))
+    D = 7
+    masks = gl.dropout_masks(jax.random.PRNGKey(5), gl.layer_widths(imi, 5), (D, 6), 0.3)
+    assert [m.shape for m in masks] == [(D, 6, 5), (D, 6, 8), (D, 6, 8)]
+    vals = np.unique(np.concatenate([np.asarray(m).ravel() for m in masks]))
+    np.testing.assert_allclose(vals, [0.0, 1 / 0.7], rtol=1e-6)  # inverted dropout
+    got = np.asarray(gl.bayesian_confidence(imi, params, jnp.asarray(o, jnp.float32), jnp.asarray(g, jnp.float32), masks))
+    x = np.concatenate([o, g], -1).astype(np.float32)
+    outs = np.stack([_np_forward(params, x, [np.asarray(m[j]) for m in masks]) for j in range(D)])  # (D, 6, 2)
+    want = ((outs - outs.mean(0)) ** 2).mean(0).mean(-1)  # Eq. 6, then the mean over action dims
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-7)
+    assert np.all(want > 0)
+
+
+def test_quantile_confidence_and_crossing():
+    q = np.array([[[-0.2, 0.1], [0.0, 0.2], [0.5, 0.3]],     # ordered: widths 0.7, 0.2
+                  [[0.4, 0.0], [0.1, 0.0], [0.2, 0.0]]])     # dim 0 crosses (0.4 > 0.1); widths 0.2, 0
+    np.testing.assert_allclose(np.asarray(gl.quantile_confidence(jnp.asarray(q))), [0.45, 0.1], atol=1e-6)
+    assert float(gl.crossing_rate(jnp.asarray(q))) == pytest.approx(1 / 4)
+
+
+def test_pinball_hand_values():
+    # Eq. 5: rho(e, q) = q e (e >= 0), (q - 1) e (e < 0)
+    assert float(gl.pinball(jnp.asarray(2.0), 0.3)) == pytest.approx(0.6)
+    assert float(gl.pinball(jnp.asarray(-2.0), 0.3)) == pytest.approx(1.4)
+    # minimizing E rho(a - f, q) over f gives the q-quantile of a
+    a = jnp.asarray(np.random.default_rng(0).normal(size=4001), jnp.float32)
+    fs = jnp.linspace(-2, 2, 801)
+    best = fs[jnp.argmin(jax.vmap(lambda f: jnp.mean(gl.pinball(a - f, 0.8)))(fs))]
+    assert float(best) == pytest.approx(float(np.quantile(np.asarray(a), 0.8)), abs=0.02)
+
+
+# ----- relabeling window and Ω ----------------------------------------------------------------
+def _demo(H=4):
+    obs = np.arange(H + 1, dtype=np.float32)[:, None] * np.ones((1, 2), np.float32)  # obs_t = (t, t)
+    ag = 100 + np.arange(H + 1, dtype=np.float32)[:, None]  # achieved goal at t: 100 + t
+    u = 10 + np.arange(H, dtype=np.float32)[:, None]  # action at t: 10 + t
+    return replay.Episodes(obs=jnp.asarray(obs)[None], ag=jnp.asarray(ag)[None],
+                           g=jnp.asarray([[-1.0]]), u=jnp.asarray(u)[None])
+
+
+def test_relabel_window_grid():
+    v = np.asarray(gl.window_valid(4, 2, 1.0))
+    # rows i = 0..3; cols k = 0 (own goal), 1, 2 (goals s_{i+1}, s_{i+2}, within i+k <= H)
+    np.testing.assert_array_equal(v, [[1, 1, 1], [1, 1, 1], [1, 1, 1], [1, 1, 0]])
+    np.testing.assert_array_equal(np.asarray(gl.window_valid(4, 2, 0.0))[:, 0], 0)
+
+
+@pytest.mark.parametrize("ok", [1.0, 0.0])
+def test_demo_sample_covers_exactly_the_window(ok):
+    H, N = 4, 2
+    om = gl.demo_init(3, H, 2, 1, 1)
+    om = gl.demo_add(om, _demo(H), jnp.asarray([ok]), jnp.asarray([True]))
+    assert int(om.size) == 1
+    o, g, u = map(np.asarray, jax.jit(gl.demo_sample, static_argnums=(2, 3))(om, jax.random.PRNGKey(0), 22000, N))
+    triples = {(int(a[0]), int(b[0]), int(c[0])) for a, b, c in zip(o, g, u)}
+    want = {(i, 100 + i + k, 10 + i) for i in range(H) for k in range(1, N + 1) if i + k <= H}
+    if ok:
+        want |= {(i, -1, 10 + i) for i in range(H)}  # the demo's own goal
+    assert triples == want
+    assert float(gl.demo_entries(om, N)) == len(want)
+    _, counts = np.unique(np.stack([o[:, 0], g[:, 0]], 1), axis=0, return_counts=True)
+    assert counts.min() > 0.8 * 22000 / len(want) and counts.max() < 1.2 * 22000 / len(want)  # uniform
+
+
+def test_demo_add_masked_and_capped():
+    om = gl.demo_init(2, 4, 2, 1, 1)
+    d = _demo()
+    two = jax.tree.map(lambda x: jnp.concatenate([x, x + 1]), d)
+    om = gl.demo_add(om, two, jnp.asarray([1.0, 0.0]), jnp.asarray([False, True]))
+    assert int(om.size) == 1 and float(om.data.g[0, 0]) == 0.0 and float(om.ok[0]) == 0.0
+    om = gl.demo_add(om, two, jnp.ones(2), jnp.asarray([True, True]))  # one slot left: the second is dropped
+    assert int(om.size) == 2 and float(om.data.g[1, 0]) == -1.0
+
+
+# ----- Q-filter, PGS -------------------------------------------------------------------------
+def test_q_filter_both_sides_of_margin():
+    q_pi = jnp.asarray([-10.0, -10.0, -10.0, 0.0, -2.0])
+    q_demo = jnp.asarray([-9.0, -9.9, -9.8, 0.1, -2.0])
+    # eta = 0.015: margin 0.15 at Q = -10: -9 passes, -9.9 does not (only 0.1 better), -9.8 passes (0.2)
+    np.testing.assert_array_equal(np.asarray(gl.q_filter_mask(q_demo, q_pi, 0.015)), [1, 0, 1, 1, 0])
+    np.testing.assert_array_equal(np.asarray(gl.q_filter_mask(q_demo, q_pi, 0.0)), [1, 1, 1, 1, 0])
+    assert gl.parse_eta("off") is None and gl.parse_eta("0.03") == 0.03
+
+
+def test_pgs_probabilities_and_sampling():
+    H = 5
+    prio = jnp.asarray([[9.0, 1.0, 2.0, 3.0, 4.0, 10.0]])
+    for t in range(H):
+        p = np.asarray(replay.pgs_probabilities(prio[0], t))
+        assert p.sum() == pytest.approx(1.0) and np.all(p[: t + 1] == 0)
+    p1 = np.asarray(replay.pgs_probabilities(prio[0], 1))
+    np.testing.assert_allclose(p1, [0, 0, 2 / 19, 3 / 19, 4 / 19, 10 / 19], rtol=1e-6)
+    # sampling: with every goal relabeled, the future index frequencies follow Eq. 7
+    eps = replay.Episodes(obs=jnp.zeros((1, H + 1, 1)), ag=jnp.arange(H + 1, dtype=jnp.float32)[None, :, None],
+                          g=jnp.zeros((1, 1)), u=jnp.zeros((1, H, 1)))
+    buf = replay.Buffer(eps, jnp.asarray(1), jnp.asarray(0))
+    tr = replay.sample(buf, jax.random.PRNGKey(0), 40000, 1.0, lambda a, g: jnp.zeros(()), prio=prio)
+    # transitions at t = 1 are those with o2 ... use ag (= ag[t+1]) to find t, g to find t'
+    t = np.asarray(tr.ag[:, 0]).astype(int) - 1
+    fut = np.asarray(tr.g[:, 0]).astype(int)
+    sel = fut[t == 1]
+    freq = np.bincount(sel, minlength=H + 1) / len(sel)
+    np.testing.assert_allclose(freq, p1, atol=0.02)
+
+
+# ----- the trainer ----------------------------------------------------------------------------
+SMALL = dict(task="point2d", num_envs=8, hidden=32, n_batches=4, buffer_episodes=200, eval_every=3,
+             eval_episodes=16, imitator_hidden=32, num_dropout_masks=20, imitator_steps=4)
+
+
+def _trainer(**kw):
+    from goaljax.cli import parse
+    from goaljax.envs import make
+    from goaljax.train import build_trainer
+
+    args = {**SMALL, "expert": "scripted", **kw}
+    cfg, _ = parse([f"--{k}={v}" for k, v in args.items()])
+    env = make(cfg.env.task)
+    return build_trainer(cfg, env)
+
+
+@pytest.mark.parametrize("confidence", ["bayesian", "quantile", "none"])
+def test_budget_never_exceeded_under_vmap(confidence):
+    tr = _trainer(confidence=confidence, query_budget=3, query_threshold=0.0 if confidence != "none" else 0.5)
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in range(3)])
+    c = jax.jit(jax.vmap(tr.init))(keys)
+    chunk = jax.jit(jax.vmap(tr.chunk))
+    used = []
+    for _ in range(2):  # 6 iterations, cap 1 per iteration, budget 3
+        c, m = chunk(c)
+        used.append(np.asarray(m["queries_used"]))
+        assert np.all(np.asarray(m["queries"]).sum(1) <= 1 * 3)
+    assert np.all(used[-1] == 3) and np.all(np.asarray(c.budget_left) == 0)
+    assert np.all(np.asarray(c.omega.size) == 3)
+    assert np.all(np.asarray(c.omega.ok) == 1.0)  # the scripted point2d expert reaches every goal
+    assert np.all(np.isfinite(np.asarray(m["actor_loss"])))
+
+
+def test_expert_replays_the_failed_episode_from_its_initial_state():
+    tr = _trainer(query_budget=5)
+    c = jax.jit(tr.init)(jax.random.PRNGKey(0))
+    eps, s_T = tr.base.collect_states(c.base, jax.random.PRNGKey(1))
+    s0 = jax.vmap(tr.base.env.reset_to)(s_T.init_physics, s_T.desired_goal)
+    np.testing.assert_array_equal(np.asarray(s0.obs), np.asarray(eps.obs[:, 0]))
+    demo, ok = tr.demo_rollout(s0, jax.random.PRNGKey(2))
+    np.testing.assert_array_equal(np.asarray(demo.obs[:, 0]), np.asarray(eps.obs[:, 0]))
+    assert np.all(np.asarray(ok) == 1.0)
+
+
+def test_ddpg_demo_collects_demos_up_front():
+    tr = _trainer(algo="ddpg_demo", num_demos=6, demo_batch=16)
+    c = jax.jit(tr.init)(jax.random.PRNGKey(0))
+    assert int(c.omega.size) == 6 and int(c.budget_left) == 0
+    c, m = jax.jit(tr.chunk)(c)
+    assert int(m["queries_used"]) == 0 and np.isfinite(np.asarray(m["imitation_loss"])).all()
+
+
+@pytest.mark.timeout(600)
+def test_point2d_goal_end_to_end_spends_queries_and_succeeds(tmp_path, capsys):
+    """GoAL with the scripted point2d demonstrator, strong imitation (λ2 = 1, no Q-filter):
+    measured 0.98 success at 8,000 env steps and 1.00 at 10,000 (seed 0); DDPG+HER alone
+    is at ~0.05 there (README)."""
+    import json
+    import os
+
+    from goaljax import train
+
+    d = str(tmp_path / "p2d")
+    args = ["--task", "point2d", "--expert", "scripted", "--confidence", "quantile", "--lambda2", "1",
+            "--q_filter_eta", "off", "--total_env_steps", "10000", "--eval_every", "5", "--logdir", d]
+    assert train.main(args) == 0
+    rows = [json.loads(line) for line in open(os.path.join(d, "metrics.jsonl"))]
+    assert rows[-1]["queries_used"] == 20
+    assert all(r["demo_success"] in (None, 1.0) for r in rows)
+    assert rows[-1]["imitator_loss"] < rows[0]["imitator_loss"]
+    assert max(r["success_rate"] for r in rows[-2:]) >= 0.9, [r["success_rate"] for r in rows]
+    q = [json.loads(line) for line in open(os.path.join(d, "queries.jsonl"))]
+    assert len(q) == 20 and all(-1 <= x <= 1 for r in q for x in r["goal"])
+    from goaljax import plot
+
+    out = str(tmp_path / "cov.png")
+    assert plot.main([d, "--coverage", "-o", out]) == 0 and open(out, "rb").read(4) == b"\x89PNG"
