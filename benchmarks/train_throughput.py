@@ -2,11 +2,15 @@
 DDPG update's achieved FLOP/s beside a plain matmul of the same width.
 
     python -m benchmarks.train_throughput [--task fetch_push] [--num_envs 8] [--batch_size 256]
+    python -m benchmarks.train_throughput --algo goal [--confidence bayesian] [--num_dropout_masks 500]
 
 All numbers come from one run; shares are measured by timing each stage as its own
 jitted program on the same carry (collect = rollout incl. physics; update = the
 n_batches DDPG steps; the rest = store, HER sampling for the normalizer, bookkeeping).
-The SB3 comparison of issue 4 is not in here yet.
+With ``--algo goal`` the GoAL stages are timed too (score+query = confidence of the
+candidates, selection, the expert's masked replay and Ω insert; imitator = its masked
+fine-tuning steps; store with PGS priorities; the update with the Q-filtered L_e).
+The SB3 comparison is ``benchmarks/sb3_compare.py``.
 """
 
 from __future__ import annotations
@@ -40,7 +44,14 @@ def main(argv=None):
     p.add_argument("--num_envs", type=int, default=8)
     p.add_argument("--batch_size", type=int, default=256)
     p.add_argument("--n_batches", type=int, default=40)
+    p.add_argument("--algo", default="her", choices=["her", "goal"])
+    p.add_argument("--confidence", default="bayesian", choices=["bayesian", "quantile", "none"])
+    p.add_argument("--num_dropout_masks", type=int, default=500)
+    p.add_argument("--query_candidates", type=int, default=2)
+    p.add_argument("--score_steps", type=int, default=10)
     a = p.parse_args(argv)
+    if a.algo == "goal":
+        return goal_stages(a)
     cfg = Config(EnvConfig(task=a.task, num_envs=a.num_envs),
                  DDPGConfig(batch_size=a.batch_size, n_batches=a.n_batches, buffer_episodes=2000),
                  RunConfig(eval_every=5))
@@ -85,6 +96,50 @@ def main(argv=None):
     print(f"| one DDPG update | {1e3 * t_one:.2f} ms, {flops / 1e6:.1f} MFLOP → {flops / t_one / 1e9:.1f} GFLOP/s |")
     print(f"| plain {a.batch_size}×{d.hidden} @ {d.hidden}×{d.hidden} matmul chain | {mm_flops / t_mm / 1e9:.1f} GFLOP/s |")
     print(f"| update / matmul | {(flops / t_one) / (mm_flops / t_mm):.2f} |")
+
+
+def goal_stages(a):
+    from goaljax.config import GoalConfig
+    from goaljax.train import build_trainer
+
+    cfg = Config(EnvConfig(task=a.task, num_envs=a.num_envs),
+                 DDPGConfig(batch_size=a.batch_size, n_batches=a.n_batches, buffer_episodes=2000),
+                 RunConfig(algo="goal", eval_every=5),
+                 GoalConfig(confidence=a.confidence, num_dropout_masks=a.num_dropout_masks,
+                            query_candidates=a.query_candidates, score_steps=a.score_steps))
+    env = make(a.task)
+    tr = build_trainer(cfg, env)
+    c = jax.jit(tr.init)(jax.random.PRNGKey(0))
+    it = jax.jit(tr.iteration)
+    t = time.perf_counter()
+    compiled = it.lower(c).compile()
+    compile_s = time.perf_counter() - t
+    for _ in range(3):  # a few demos in Ω, a little data in the buffer
+        c, _ = compiled(c)
+    eps, s_T = jax.jit(lambda c: tr.base.collect_states(c.base, c.base.key))(c)
+    k = jax.random.PRNGKey(3)
+    stages = {
+        "collect (rollout, physics)": jax.jit(lambda c: tr.base.collect_states(c.base, c.base.key)[0]),
+        "score + query (confidence, expert replay, Ω)": jax.jit(lambda c: tr.score_and_query(c, eps, s_T, k)[0]),
+        f"imitator ({cfg.goal.imitator_steps} masked steps)": jax.jit(lambda c: tr.train_imitator(c, k)[0]),
+        "store (+ PGS priorities)": jax.jit(lambda c: tr.store(c, eps, k)),
+        f"update ({a.n_batches} steps, + L_e, Q-filter)": jax.jit(lambda c: tr.update(c, k)[0]),
+    }
+    t_iter = timeit(lambda c: compiled(c)[0], c)
+    times = {name: timeit(f, c) for name, f in stages.items()}
+    conf_only = jax.jit(lambda c: tr.confidence_of(
+        c, eps.obs[: a.query_candidates, : max(a.score_steps, 1)].reshape(-1, env.observation_size),
+        jnp.repeat(eps.g[: a.query_candidates], max(a.score_steps, 1), 0), k)[0])
+    t_conf = timeit(conf_only, c)
+    steps = a.num_envs * env.episode_length
+    print(f"GoAL ({a.confidence}, D={a.num_dropout_masks}, {a.query_candidates} candidates × "
+          f"{a.score_steps or env.episode_length} steps), task {a.task}, {a.num_envs} envs × H={env.episode_length}, "
+          f"n_batches {a.n_batches}, batch {a.batch_size}, physics {env.physics}, jax {jax.__version__}\n")
+    print("| stage | time | share of iteration |\n|---|---|---|")
+    print(f"| iteration (compiled once: {compile_s:.1f} s) | {1e3 * t_iter:.0f} ms ({steps / t_iter:,.0f} env steps/s) | 100 % |")
+    for name, tt in times.items():
+        print(f"| {name} | {1e3 * tt:.0f} ms | {100 * tt / t_iter:.0f} % |")
+    print(f"| of which the confidence c(s, g) alone | {1e3 * t_conf:.0f} ms | {100 * t_conf / t_iter:.1f} % |")
 
 
 if __name__ == "__main__":

@@ -93,7 +93,8 @@ def dropout_masks(key, widths, batch_shape, p: float):
 
 def bayesian_confidence(imitator: Imitator, params, o, g, masks):
     """Eq. 6: c = E_j[(f^{d_j}(s,g) − p)²], p = E_j f^{d_j}; averaged over action dims.
-    ``masks[l]``: (D, n, width_l). Returns (n,)."""
+    ``masks[l]``: (D, n, width_l), or (D, 1, width_l) for D networks shared by all n
+    inputs (what the trainer uses: each mask d_j is one network). Returns (n,)."""
     out = jax.vmap(lambda m: imitator.apply(params, o, g, m)[..., 0, :])(masks)  # (D, n, A)
     return jnp.mean((out - out.mean(0)) ** 2, axis=(0, -1))
 
@@ -160,17 +161,33 @@ def demo_entries(om: DemoBuffer, window: int):
     return jnp.sum(jnp.where(jnp.arange(om.ok.shape[0]) < om.size, cells, 0.0))
 
 
+def window_cells(horizon: int, window: int):
+    """The (i, k ≥ 1) cells of the relabel grid, a static (W, 2) table."""
+    import numpy as np
+
+    return np.asarray([(i, k) for i in range(horizon) for k in range(1, window + 1) if i + k <= horizon],
+                      np.int32).reshape(-1, 2)
+
+
 def demo_sample(om: DemoBuffer, key, batch: int, window: int):
-    """``batch`` examples uniformly over Ω's valid relabel cells: (obs, goal, action)."""
+    """``batch`` examples uniformly over Ω's valid relabel cells: (obs, goal, action).
+
+    A demo is drawn with probability ∝ its number of cells (ok·H own-goal cells + W
+    window cells), then one of its cells uniformly: an index < ok·H is step i with
+    the demo's own goal, the rest index the static window table (O(1) per sample)."""
     H = om.data.u.shape[1]
     cap = om.ok.shape[0]
-    valid = jax.vmap(lambda ok: window_valid(H, window, ok))(om.ok)  # (cap, H, N+1)
-    w = jnp.where(jnp.arange(cap) < om.size, valid.sum((1, 2)), 0.0)
+    table = jnp.asarray(window_cells(H, window))
+    own = om.ok * H  # (cap,) own-goal cells per demo (0 if it missed its goal)
+    n = jnp.where(jnp.arange(cap) < om.size, own + table.shape[0], 0.0)
     k_d, k_c = jax.random.split(key)
-    d = jax.random.categorical(k_d, jnp.log(w + 1e-30), shape=(batch,))
-    cell = jax.random.categorical(k_c, jnp.log(valid[d].reshape(batch, -1) + 1e-30))
-    i, k = cell // (window + 1), cell % (window + 1)
-    g = jnp.where((k == 0)[:, None], om.data.g[d], om.data.ag[d, jnp.minimum(i + k, H)])
+    d = jax.random.categorical(k_d, jnp.log(n + 1e-30), shape=(batch,))
+    idx = jnp.minimum(jnp.floor(jax.random.uniform(k_c, (batch,)) * n[d]), n[d] - 1).astype(jnp.int32)
+    is_own = idx < own[d]
+    cell = table[jnp.clip(idx - own[d].astype(jnp.int32), 0, table.shape[0] - 1)]
+    i = jnp.where(is_own, idx, cell[:, 0])
+    k = jnp.where(is_own, 0, cell[:, 1])
+    g = jnp.where(is_own[:, None], om.data.g[d], om.data.ag[d, jnp.minimum(i + k, H)])
     return om.data.obs[d, i], g, om.data.u[d, i]
 
 
@@ -273,7 +290,8 @@ class GoalTrainer:
         no, ng = self.base._inputs(c.base, o, g)
         if self.confidence == "bayesian":
             widths = layer_widths(self.imitator, no.shape[-1] + ng.shape[-1])
-            masks = dropout_masks(key, widths, (self.g.num_dropout_masks, no.shape[0]), self.g.dropout)
+            # D dropout networks, the same D for every (s, g): Eq. 6's set of masks
+            masks = dropout_masks(key, widths, (self.g.num_dropout_masks, 1), self.g.dropout)
             return bayesian_confidence(self.imitator, c.imitator, no, ng, masks), jnp.zeros(())
         if self.confidence == "quantile":
             out = self.imitator.apply(c.imitator, no, ng)
@@ -429,6 +447,7 @@ class GoalTrainer:
         c, losses = self.update(c, k_upd)
         c = c.replace(base=c.base.replace(key=key, iteration=c.base.iteration + 1))
         m = {**m, "train_success": s_T.success.mean(), "imitator_loss_sum": lsum, "imitator_steps": paid,
+             "imitator_owed": c.owed,
              "lambda2": self.lambda2(c), **losses}
         return c, m
 

@@ -233,6 +233,7 @@ def goal_metrics(m, i) -> dict:
     out = {"imitation_loss": float(np.mean(m["imitation_loss"][i])),
            "q_filter_pass": float(np.mean(m["q_filter_pass"][i])),
            "imitator_loss": _ratio(np.sum(m["imitator_loss_sum"][i]), np.sum(m["imitator_steps"][i])),
+           "imitator_owed": int(m["imitator_owed"][i][-1]),  # steps still owed at the chunk's end
            "lambda2": float(m["lambda2"][i][-1])}
     if "queries" in m:
         out.update({
