@@ -19,6 +19,7 @@ IDS = {
     "fetch_push": "FetchPush-v4",
     "fetch_pick_place": "FetchPickAndPlace-v4",
     "fetch_slide": "FetchSlide-v4",
+    "hand_reach": "HandReach-v3",
 }
 
 _J = mujoco.mjtJoint

@@ -15,13 +15,14 @@ import jax
 from goaljax.envs.base import GoalEnv, State
 
 _FETCH = ("fetch_reach", "fetch_push", "fetch_pick_place", "fetch_slide")
+_HAND = ("hand_reach",)  # hand_block/egg/pen: next (issue 3)
 _ANALYTIC = ("point2d",)
 PHYSICS = ("auto", "mjx", "native")
 MODELS = ("reference", "pruned")
 
 
 def list_tasks() -> list[str]:
-    return list(_FETCH + _ANALYTIC)
+    return list(_FETCH + _HAND + _ANALYTIC)
 
 
 def resolve_physics(physics: str) -> str:
@@ -46,6 +47,14 @@ def make(name: str, physics: str = "auto", model: str | None = None, num_threads
         from goaljax.envs.point2d import Point2D
 
         return Point2D()
+    if name in _HAND:
+        if backend == "mjx" or model == "pruned":
+            raise ValueError(f"{name}: the pruned hand model (needed by MJX) is not built yet; "
+                             "use physics='native' with model='reference'")
+        from goaljax.envs.hand import HandReachEnv
+        from goaljax.envs.physics.native import NativeBackend
+
+        return HandReachEnv(NativeBackend, "reference", num_threads=num_threads)
     if model is None:
         model = "reference" if backend == "native" else "pruned"
     if backend == "mjx" and model == "reference":

@@ -8,7 +8,7 @@ out=experiments/results/fetch_pick_place_her
 if [ -f "$out/config.json" ]; then
   python -m goaljax.train --resume "$out" "$@"
 else
-  python -m goaljax.train --task fetch_pick_place --num_seeds 1 --num_envs 38 --batch_size 1024 \
+  python -m goaljax.train --task fetch_pick_place --algo her --num_seeds 1 --num_envs 38 --batch_size 1024 \
     --total_env_steps 4000000 --eval_every 10 --checkpoint_every 5 --logdir "$out" "$@"
 fi
 python -m goaljax.plot "$out" -o "$out/curves.png" --title "fetch_pick_place, DDPG+HER, seed 0"

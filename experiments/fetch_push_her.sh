@@ -9,7 +9,7 @@ out=experiments/results/fetch_push_her
 if [ -f "$out/config.json" ]; then
   python -m goaljax.train --resume "$out" "$@"
 else
-  python -m goaljax.train --task fetch_push --num_seeds 3 --num_envs 38 --batch_size 1024 --total_env_steps 2000000 \
+  python -m goaljax.train --task fetch_push --algo her --num_seeds 3 --num_envs 38 --batch_size 1024 --total_env_steps 2000000 \
     --eval_every 10 --checkpoint_every 5 --logdir "$out" "$@"
 fi
 python -m goaljax.plot "$out" -o "$out/curves.png" --title "fetch_push, DDPG+HER, 3 seeds"

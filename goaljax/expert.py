@@ -207,6 +207,8 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
         raise ExpertError(f"{run_dir}: no {CONFIG} (not a goaljax run directory)")
     raw = json.load(open(cfg_path))
     cfg = Config.from_dict({k: raw[k] for k in ("env", "ddpg", "run")})
+    if cfg.run.algo not in ("her", "ddpg"):
+        raise ExpertError(f"{run_dir}: export takes an --algo her or ddpg run, this one is --algo {cfg.run.algo}")
     task, resolved = cfg.env.task, raw.get("resolved", {})
     env = make(task, resolved.get("physics", cfg.env.physics), model=resolved.get("model", cfg.env.model))
     tr = make_trainer(cfg, env)

@@ -36,6 +36,11 @@ def test_bayesian_confidence_matches_numpy():
     want = ((outs - outs.mean(0)) ** 2).mean(0).mean(-1)  # Eq. 6, then the mean over action dims
     np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-7)
     assert np.all(want > 0)
+    # D networks shared by every input (the trainer's use): masks (D, 1, width)
+    shared = [m[:, :1] for m in masks]
+    got_s = np.asarray(gl.bayesian_confidence(imi, params, jnp.asarray(o, jnp.float32), jnp.asarray(g, jnp.float32), shared))
+    outs_s = np.stack([_np_forward(params, x, [np.asarray(m[j, 0]) for m in masks]) for j in range(D)])
+    np.testing.assert_allclose(got_s, ((outs_s - outs_s.mean(0)) ** 2).mean(0).mean(-1), rtol=1e-4, atol=1e-7)
 
 
 def test_quantile_confidence_and_crossing():

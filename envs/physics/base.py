@@ -9,7 +9,9 @@ including gymnasium-robotics' conventions:
   then moved by the delta (``mocap_set_action``), using the body pose MuJoCo's data
   held *before* the step (derived fields lag one substep after ``mj_step``);
 * controls are absolute, or relative to the actuated joint's qpos
-  (``ctrl_set_action`` with ``biastype != 0``);
+  (``ctrl_set_action`` with ``biastype != 0``), or the hand's actuation mapping
+  ``clip(center + a·halfrange, ctrlrange)`` of the actuators' ctrlrange
+  (hand_env.py:43-61, absolute control), computed in float64 like the reference;
 * after the substeps, listed qpos entries may be pinned to zero followed by
   ``mj_forward`` (Fetch's ``_step_callback`` for a blocked gripper);
 * site velocities are ``mj_jacSite @ qvel``: the Jacobian from the kinematics the data
@@ -26,7 +28,7 @@ import mujoco
 import numpy as np
 from flax import struct
 
-CtrlMode = Literal["absolute", "relative"]
+CtrlMode = Literal["absolute", "relative", "actuation"]
 
 
 @struct.dataclass
@@ -71,6 +73,12 @@ class PhysicsSpec:
     @property
     def mocap_body_id(self) -> int:
         return _id(self.model, mujoco.mjtObj.mjOBJ_BODY, self.mocap_body)
+
+    def actuation(self, a: np.ndarray) -> np.ndarray:
+        """hand_env.py's absolute mapping: center + a·(hi−lo)/2, clipped to [lo, hi]."""
+        r = np.asarray(self.model.actuator_ctrlrange, np.float64)
+        center, half = (r[:, 1] + r[:, 0]) / 2.0, (r[:, 1] - r[:, 0]) / 2.0
+        return np.clip(center + a * half, r[:, 0], r[:, 1])
 
     @property
     def ctrl_qpos_adr(self) -> np.ndarray:

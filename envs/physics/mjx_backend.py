@@ -118,7 +118,11 @@ class MjxBackend(Backend):
             d = d.replace(mocap_pos=d.mocap_pos.at[0].set(target[:3]),
                           mocap_quat=d.mocap_quat.at[0].set(target[3:]))
         if m.nu:
-            u = ctrl + (d.qpos[self._ctrl_adr] if spec.ctrl_mode == "relative" else 0.0)
+            if spec.ctrl_mode == "actuation":
+                r = jnp.asarray(spec.model.actuator_ctrlrange, jnp.float32)
+                u = jnp.clip((r[:, 1] + r[:, 0]) / 2 + ctrl * (r[:, 1] - r[:, 0]) / 2, r[:, 0], r[:, 1])
+            else:
+                u = ctrl + (d.qpos[self._ctrl_adr] if spec.ctrl_mode == "relative" else 0.0)
             d = d.replace(ctrl=u)
         d = jax.lax.fori_loop(0, spec.n_substeps, lambda _, d: mjx.step(self.mx, d), d)
         if len(spec.zero_qpos_after_step):

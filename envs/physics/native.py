@@ -168,6 +168,8 @@ class NativeBackend(Backend):
                 u = flat(ctrl).astype(np.float64)
                 if spec.ctrl_mode == "relative":  # ctrl_set_action, biastype != 0
                     u = sim.qpos[:, self._ctrl_adr] + u
+                elif spec.ctrl_mode == "actuation":  # hand_env._set_action (float64)
+                    u = spec.actuation(u)
                 sim.ctrl[:] = u
             if len(self._zero):
                 # Fetch _step_callback: substeps, pin finger qpos, mj_forward.

@@ -1,0 +1,135 @@
+"""ShadowHand goal tasks (gymnasium-robotics 1.4.2): ``hand_reach`` (HandReach-v3) so far.
+
+The reference's step (file:line refer to gymnasium_robotics 1.4.2): the action is
+clipped to [−1, 1] (robot_env.py:132), mapped to the 20 position actuators with the
+absolute mapping ``clip(center + a·(hi−lo)/2, lo, hi)`` of their ctrlrange
+(hand_env.py:43-61; computed in float64 on the host by the native backend), then 20
+substeps of 0.002 s (``mj_step(nstep=20)``, no ``mj_forward`` after it). Quirk kept
+because it changes numbers: the fingertip positions read after a step are MuJoCo's
+derived fields, i.e. the kinematics of the state *before the last substep*, while the
+joint qpos/qvel in the observation are current.
+
+Relative control (``relative_control=True``) is broken in the reference under the
+mujoco bindings (REFERENCE.md §0) and is not offered.
+
+Reset (robot_env.py:305-316): the state saved after ``_env_setup`` (joints set to
+DEFAULT_INITIAL_QPOS, ``mj_forward``; qvel 0, ctrl 0), then ``mj_forward``. Goal
+(reach.py:99-126): a meeting point above the palm, N(0, 0.005²) jitter, the thumb and
+one random finger moved 5 mm short of it; with probability 0.1 all fingertips' initial
+positions instead.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from goaljax.envs.assets import load_spec
+from goaljax.envs.base import GoalEnv, State
+from goaljax.envs.physics.base import STATE_SPEC, PhysicsSpec, dof_adr, qpos_adr, state_size
+
+FINGERTIPS = ("robot0:S_fftip", "robot0:S_mftip", "robot0:S_rftip", "robot0:S_lftip", "robot0:S_thtip")
+THUMB = 4
+
+# reach.py:18-43 (HandReach's DEFAULT_INITIAL_QPOS)
+REACH_INITIAL_QPOS = {
+    "robot0:WRJ1": -0.16514339750464327, "robot0:WRJ0": -0.31973286565062153,
+    "robot0:FFJ3": 0.14340512546557435, "robot0:FFJ2": 0.32028208333591573,
+    "robot0:FFJ1": 0.7126053607727917, "robot0:FFJ0": 0.6705281001412586,
+    "robot0:MFJ3": 0.000246444303701037, "robot0:MFJ2": 0.3152655251085491,
+    "robot0:MFJ1": 0.7659800313729842, "robot0:MFJ0": 0.7323156897425923,
+    "robot0:RFJ3": 0.00038520700007378114, "robot0:RFJ2": 0.36743546201985233,
+    "robot0:RFJ1": 0.7119514095008576, "robot0:RFJ0": 0.6699446327514138,
+    "robot0:LFJ4": 0.0525442258033891, "robot0:LFJ3": -0.13615534724474673,
+    "robot0:LFJ2": 0.39872030433433003, "robot0:LFJ1": 0.7415570009679252,
+    "robot0:LFJ0": 0.704096378652974, "robot0:THJ4": 0.003673823825070126,
+    "robot0:THJ3": 0.5506291436028695, "robot0:THJ2": -0.014515151997119306,
+    "robot0:THJ1": -0.0015229223564485414, "robot0:THJ0": -0.7894883021600622,
+}
+
+
+def robot_joints(m: mujoco.MjModel) -> list[str]:
+    """robot_get_obs order: the model's joints whose names start with 'robot'."""
+    names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(m.njnt)]
+    return [n for n in names if n and n.startswith("robot")]
+
+
+class HandReachEnv(GoalEnv):
+    name = "hand_reach"
+    action_size = 20
+    goal_size = 15
+    episode_length = 50  # __init__.py:90-95
+    distance_threshold = 0.01
+    n_substeps = 20
+
+    def __init__(self, backend_cls, model: str = "reference", **backend_kw):
+        if model != "reference":
+            raise ValueError("hand_reach: only model='reference' exists so far (the pruned hand is not built yet)")
+        self.model = model
+        m = load_spec("hand/reach.xml").compile()
+        self.mj_model = m
+        d = mujoco.MjData(m)
+        for name, v in REACH_INITIAL_QPOS.items():  # _env_setup (reach.py:408-416)
+            d.qpos[qpos_adr(m, name)] = v
+        mujoco.mj_forward(m, d)
+        self.initial_goal = np.concatenate([d.site(s).xpos for s in FINGERTIPS]).astype(np.float64)
+        self.palm_xpos = d.body("robot0:palm").xpos.copy()
+        t0, q0, v0 = d.time, d.qpos.copy(), d.qvel.copy()
+        mujoco.mj_resetData(m, d)  # _reset_sim
+        d.time, d.qpos[:], d.qvel[:] = t0, q0, v0
+        self.reset_row = np.empty(state_size(m))
+        mujoco.mj_getState(m, d, self.reset_row, STATE_SPEC)
+        self.spec = PhysicsSpec(model=m, n_substeps=self.n_substeps, sites=FINGERTIPS, ctrl_mode="actuation")
+        self.backend = backend_cls(self.spec, **backend_kw)
+        self.physics = self.backend.name
+        joints = robot_joints(m)
+        self._q = np.array([qpos_adr(m, j) for j in joints])
+        self._v = np.array([dof_adr(m, j) for j in joints])
+        self.observation_size = 2 * len(joints) + 15  # 63
+        self._reset_ps = None
+
+    def _sample_goal(self, key):
+        k_f, k_n, k_u = jax.random.split(key, 3)
+        finger = jax.random.randint(k_f, (), 0, 4)
+        meeting = jnp.asarray(self.palm_xpos + np.array([0.0, -0.09, 0.05]), jnp.float32)
+        meeting = meeting + 0.005 * jax.random.normal(k_n, (3,))
+        init = jnp.asarray(self.initial_goal, jnp.float32).reshape(5, 3)
+        g = init
+        for idx in (THUMB, finger):
+            off = meeting - init[idx]
+            g = g.at[idx].set(meeting - 0.005 * off / jnp.linalg.norm(off))
+        g = jnp.where(jax.random.uniform(k_u) < 0.1, init, g)
+        return g.reshape(15)
+
+    def reset(self, key: jax.Array) -> State:
+        ps = self.backend.with_qpos_offset(self.reset_row, jnp.zeros(self.mj_model.nq, jnp.float32))
+        return self.reset_to(ps, self._sample_goal(key))
+
+    def reset_to(self, physics, goal: jax.Array) -> State:
+        ps, rd = self.backend.forward(physics)
+        obs, ag = self._obs(rd)
+        goal = jnp.asarray(goal, jnp.float32)
+        zero = jnp.zeros((), jnp.float32)
+        success = self.is_success(ag, goal)
+        return State(physics=ps, init_physics=ps, obs=obs, achieved_goal=ag, desired_goal=goal, reward=zero,
+                     success=success, done=zero, t=jnp.zeros((), jnp.int32), metrics={"success": success},
+                     info={"truncation": zero, "physics_ok": rd.ok})
+
+    def step(self, state: State, action: jax.Array) -> State:
+        a = self._check_action(action)
+        ps, rd = self.backend.step(state.physics, jnp.zeros(0, jnp.float32), a)
+        obs, ag = self._obs(rd)
+        g = state.desired_goal
+        t = state.t + 1
+        done = (t >= self.episode_length).astype(jnp.float32)
+        success = self.is_success(ag, g)
+        return state.replace(physics=ps, obs=obs, achieved_goal=ag, reward=self.compute_reward(ag, g),
+                             success=success, done=done, t=t, metrics={**state.metrics, "success": success},
+                             info={**state.info, "truncation": done, "physics_ok": rd.ok})
+
+    def _obs(self, rd):
+        """reach.py:418-428: robot qpos (24), qvel (24, rad/s), fingertip positions (15)."""
+        ag = rd.site_pos.reshape(15)
+        return jnp.concatenate([rd.qpos[self._q], rd.qvel[self._v], ag]), ag
