@@ -20,6 +20,9 @@ IDS = {
     "fetch_pick_place": "FetchPickAndPlace-v4",
     "fetch_slide": "FetchSlide-v4",
     "hand_reach": "HandReach-v3",
+    "hand_block": "HandManipulateBlock-v1",
+    "hand_egg": "HandManipulateEgg-v1",
+    "hand_pen": "HandManipulatePen-v1",
 }
 
 _J = mujoco.mjtJoint

@@ -15,7 +15,7 @@ import jax
 from goaljax.envs.base import GoalEnv, State
 
 _FETCH = ("fetch_reach", "fetch_push", "fetch_pick_place", "fetch_slide")
-_HAND = ("hand_reach",)  # hand_block/egg/pen: next (issue 3)
+_HAND = ("hand_reach", "hand_block", "hand_egg", "hand_pen")
 _ANALYTIC = ("point2d",)
 PHYSICS = ("auto", "mjx", "native")
 MODELS = ("reference", "pruned")
@@ -33,10 +33,13 @@ def resolve_physics(physics: str) -> str:
     return physics
 
 
-def make(name: str, physics: str = "auto", model: str | None = None, num_threads: int = 0) -> GoalEnv:
+def make(name: str, physics: str = "auto", model: str | None = None, num_threads: int = 0,
+         rotation_symmetric: bool = False) -> GoalEnv:
     """Build one single-instance env; batch with ``jax.vmap(env.reset)``/``jax.vmap(env.step)``.
 
     ``num_threads`` sets the native backend's thread pool (0: all CPUs).
+    ``rotation_symmetric`` (hand_block/egg/pen): treat q and −q as the same rotation
+    (the reference does not; default False reproduces it).
     """
     if name not in list_tasks():
         raise ValueError(f"unknown task {name!r}; valid tasks: {', '.join(list_tasks())}")
@@ -51,10 +54,13 @@ def make(name: str, physics: str = "auto", model: str | None = None, num_threads
         if backend == "mjx" or model == "pruned":
             raise ValueError(f"{name}: the pruned hand model (needed by MJX) is not built yet; "
                              "use physics='native' with model='reference'")
-        from goaljax.envs.hand import HandReachEnv
+        from goaljax.envs.hand import HandManipulateEnv, HandReachEnv
         from goaljax.envs.physics.native import NativeBackend
 
-        return HandReachEnv(NativeBackend, "reference", num_threads=num_threads)
+        if name == "hand_reach":
+            return HandReachEnv(NativeBackend, "reference", num_threads=num_threads)
+        return HandManipulateEnv(name, NativeBackend, "reference", rotation_symmetric=rotation_symmetric,
+                                 num_threads=num_threads)
     if model is None:
         model = "reference" if backend == "native" else "pruned"
     if backend == "mjx" and model == "reference":

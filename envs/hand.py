@@ -133,3 +133,155 @@ class HandReachEnv(GoalEnv):
         """reach.py:418-428: robot qpos (24), qvel (24, rad/s), fingertip positions (15)."""
         ag = rd.site_pos.reshape(15)
         return jnp.concatenate([rd.qpos[self._q], rd.qvel[self._v], ag]), ag
+
+
+# ----- HandManipulate Block / Egg / Pen --------------------------------------------------------
+MANIPULATE = {
+    # task: (xml, randomize_initial_rotation, ignore_z_target_rotation, distance_threshold)
+    # manipulate_block.py:214-230, manipulate_egg.py:218-234, manipulate_pen.py:216-235
+    "hand_block": ("hand/manipulate_block.xml", True, False, 0.01),
+    "hand_egg": ("hand/manipulate_egg.xml", True, False, 0.01),
+    "hand_pen": ("hand/manipulate_pen.xml", False, True, 0.05),
+}
+TARGET_POSITION_RANGE = np.array([(-0.04, 0.04), (-0.06, 0.02), (0.0, 0.06)])  # manipulate.py
+ROTATION_THRESHOLD = 0.1
+
+
+class HandManipulateEnv(GoalEnv):
+    """HandManipulate{Block,Egg,Pen}-v1: target position 'random', rotation 'xyz'.
+
+    Reset (manipulate.py:154-224): object quat ← quat0 · q(angle ~ U(−π, π), axis ~
+    U(−1, 1)³) (not for Pen), position += N(0, 0.005²), then 10 × (ctrl at the
+    actuators' centres, 20 substeps) to settle; retried until the object's centre is
+    above z = 0.04. Goal: object position after settling + U(range), an absolute random
+    'xyz' orientation. Success: ‖Δpos‖ < threshold and the rotation angle
+    2·arccos(clip(q_diff_w, −1, 1)) < 0.1, q_diff = q_a·conj(q_b); Pen first copies the
+    goal's z Euler angle into the achieved one (ignore_z_target_rotation).
+
+    Quirks: the reference treats q and −q as different rotations (no abs in the
+    arccos): kept by default; ``rotation_symmetric=True`` uses |q_diff_w| instead. The
+    reference's reset does not call mj_resetData, so the solver warm start of the
+    previous episode leaks into the next one's settling: not reproducible by a pure
+    reset (ours always starts from the first episode's zero warm start). The target
+    body free-falls every episode (it only matters for rendering): kept, it is part of
+    the state.
+    """
+
+    action_size = 20
+    goal_size = 7
+    episode_length = 100  # __init__.py registrations (docstrings say 50)
+    n_substeps = 20
+    max_reset_tries = 20
+
+    def __init__(self, name: str, backend_cls, model: str = "reference", rotation_symmetric: bool = False,
+                 **backend_kw):
+        if model != "reference":
+            raise ValueError(f"{name}: only model='reference' exists so far (the pruned hand is not built yet)")
+        xml, self.randomize_rotation, self.ignore_z, self.distance_threshold = MANIPULATE[name]
+        self.name, self.model, self.rotation_symmetric = name, model, rotation_symmetric
+        m = load_spec(xml).compile()
+        self.mj_model = m
+        d = mujoco.MjData(m)
+        mujoco.mj_forward(m, d)  # _env_setup with no initial_qpos
+        self.reset_row = np.empty(state_size(m))
+        mujoco.mj_getState(m, d, self.reset_row, STATE_SPEC)
+        self._obj_q, self._obj_v = qpos_adr(m, "object:joint"), dof_adr(m, "object:joint")
+        self._obj_qpos0 = d.qpos[self._obj_q : self._obj_q + 7].copy()
+        self.spec = PhysicsSpec(model=m, n_substeps=self.n_substeps, sites=("object:center",), ctrl_mode="actuation")
+        self.backend = backend_cls(self.spec, **backend_kw)
+        self.physics = self.backend.name
+        joints = robot_joints(m)
+        self._q = np.array([qpos_adr(m, j) for j in joints])
+        self._v = np.array([dof_adr(m, j) for j in joints])
+        self.observation_size = 2 * len(joints) + 6 + 7  # 61
+
+    # ----- distance, reward, success (manipulate.py:87-138) ------------------------------
+    def _distance_one(self, a, b):
+        from goaljax.envs import rotations as R
+
+        d_pos = jnp.linalg.norm(a[:3] - b[:3])
+        qa, qb = a[3:], b[3:]
+        if self.ignore_z:
+            ea = R.quat2euler(qa).at[2].set(R.quat2euler(qb)[2])
+            qa = R.euler2quat(ea)
+        w = R.quat_mul(qa, R.quat_conjugate(qb))[0]
+        if self.rotation_symmetric:
+            w = jnp.abs(w)
+        return d_pos, 2.0 * jnp.arccos(jnp.clip(w, -1.0, 1.0))
+
+    def goal_distances(self, achieved_goal, goal):
+        """(d_pos, d_rot) per example; any leading batch shape."""
+        return jnp.vectorize(self._distance_one, signature="(7),(7)->(),()")(achieved_goal, goal)
+
+    def is_success(self, achieved_goal, goal):
+        d_pos, d_rot = self.goal_distances(achieved_goal, goal)
+        return ((d_pos < self.distance_threshold) & (d_rot < ROTATION_THRESHOLD)).astype(jnp.float32)
+
+    def compute_reward(self, achieved_goal, goal):
+        return self.is_success(achieved_goal, goal) - 1.0
+
+    # ----- reset -----------------------------------------------------------------------------
+    def _attempt(self, key):
+        from goaljax.envs import rotations as R
+
+        k_a, k_x, k_p = jax.random.split(key, 3)
+        q0 = jnp.asarray(self._obj_qpos0, jnp.float32)
+        quat = q0[3:]
+        if self.randomize_rotation:
+            off = R.quat_from_angle_and_axis(jax.random.uniform(k_a, (), minval=-jnp.pi, maxval=jnp.pi),
+                                             jax.random.uniform(k_x, (3,), minval=-1.0, maxval=1.0))
+            quat = R.quat_mul(quat, off)
+        pos = q0[:3] + 0.005 * jax.random.normal(k_p, (3,))
+        quat = quat / jnp.linalg.norm(quat)
+        offset = jnp.zeros(self.mj_model.nq, jnp.float32).at[self._obj_q : self._obj_q + 7].set(
+            jnp.concatenate([pos, quat]) - q0)
+        ps = self.backend.with_qpos_offset(self.reset_row, offset)
+        for _ in range(10):  # settle with ctrl at the centres (_set_action(zeros))
+            ps, _ = self.backend.step(ps, jnp.zeros(0, jnp.float32), jnp.zeros(20, jnp.float32))
+        _, rd = self.backend.forward(ps)
+        return ps, (rd.site_pos[0, 2] > 0.04) & rd.ok
+
+    def reset(self, key: jax.Array) -> State:
+        k_first, k_goal, k_retry = jax.random.split(key, 3)
+        ps, ok = self._attempt(k_first)
+
+        def cond(c):
+            return (~c[2]) & (c[3] < self.max_reset_tries)
+
+        def body(c):
+            k, _, _, n = c
+            k, sub = jax.random.split(k)
+            ps, ok = self._attempt(sub)
+            return k, ps, ok, n + 1
+
+        _, ps, ok, _ = jax.lax.while_loop(cond, body, (k_retry, ps, ok, jnp.zeros((), jnp.int32)))
+        return self.reset_to(ps, self._sample_goal(k_goal, ps))
+
+    def _sample_goal(self, key, ps):
+        from goaljax.envs import rotations as R
+
+        k_p, k_a, k_x = jax.random.split(key, 3)
+        _, rd = self.backend.forward(ps)
+        r = jnp.asarray(TARGET_POSITION_RANGE, jnp.float32)
+        pos = rd.qpos[self._obj_q : self._obj_q + 3] + jax.random.uniform(k_p, (3,), minval=r[:, 0], maxval=r[:, 1])
+        quat = R.quat_from_angle_and_axis(jax.random.uniform(k_a, (), minval=-jnp.pi, maxval=jnp.pi),
+                                          jax.random.uniform(k_x, (3,), minval=-1.0, maxval=1.0))
+        return jnp.concatenate([pos, quat])
+
+    def reset_to(self, physics, goal: jax.Array) -> State:
+        ps, rd = self.backend.forward(physics)
+        obs, ag = self._obs(rd)
+        goal = jnp.asarray(goal, jnp.float32)
+        zero = jnp.zeros((), jnp.float32)
+        success = self.is_success(ag, goal)
+        return State(physics=ps, init_physics=ps, obs=obs, achieved_goal=ag, desired_goal=goal, reward=zero,
+                     success=success, done=zero, t=jnp.zeros((), jnp.int32), metrics={"success": success},
+                     info={"truncation": zero, "physics_ok": rd.ok})
+
+    step = HandReachEnv.step
+
+    def _obs(self, rd):
+        """manipulate.py:298-314: robot qpos, qvel, object qvel (6), object qpos (7)."""
+        ag = rd.qpos[self._obj_q : self._obj_q + 7]
+        obj_v = rd.qvel[self._obj_v : self._obj_v + 6]
+        return jnp.concatenate([rd.qpos[self._q], rd.qvel[self._v], obj_v, ag]), ag

@@ -74,3 +74,94 @@ def test_hand_reach_vmap_64_deterministic_and_bad_input(reach):
 
     with pytest.raises(ValueError, match="pruned hand model .* not built yet"):
         make("hand_reach", "mjx")
+
+
+MANIP = ["hand_block", "hand_egg", "hand_pen"]
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("task", MANIP)
+def test_hand_manipulate_matches_reference(task, native_envs):
+    env = native_envs(task)
+    ref = gymref.make(task)
+    o, _ = ref.reset(seed=4)
+    st = jax.jit(env.reset_to)(env.backend.from_state_row(gymref.state_row(ref)), jnp.asarray(ref.goal))
+    np.testing.assert_allclose(st.obs, o["observation"], atol=OBS_TOL)
+    rng = np.random.default_rng(9)
+    step = jax.jit(env.step)
+    for i in range(50):
+        a = rng.uniform(-1.3, 1.3, 20).astype(np.float32)
+        o, r, *_, info = ref.step(a)
+        st = step(st, jnp.asarray(a))
+        np.testing.assert_allclose(st.obs, o["observation"], atol=OBS_TOL, err_msg=f"step {i}")
+        np.testing.assert_allclose(st.achieved_goal, o["achieved_goal"], atol=OBS_TOL)
+        assert float(st.reward) == r and float(st.success) == info["is_success"]
+    assert np.array_equal(env.backend.to_state_row(st.physics), gymref.state_row(ref))  # bit-identical
+    assert env.observation_size == 61 and env.episode_length == 100
+
+
+def _goal_pairs(rng, n, near):
+    """Random (achieved, desired) pairs: near ones straddle the thresholds, some with q → −q."""
+    def quat(k):
+        q = rng.normal(size=(k, 4))
+        return q / np.linalg.norm(q, axis=1, keepdims=True)
+    pos = rng.uniform(0.9, 1.1, (n, 3))
+    qa = quat(n)
+    if near:
+        qb = qa + rng.normal(0, 0.03, (n, 4))
+        qb /= np.linalg.norm(qb, axis=1, keepdims=True)
+        qb[::3] *= -1  # the same rotation, the other sign
+        pb = pos + rng.normal(0, 0.01, (n, 3))
+    else:
+        qb, pb = quat(n), rng.uniform(0.9, 1.1, (n, 3))
+    return np.concatenate([pos, qa], 1), np.concatenate([pb, qb], 1)
+
+
+@pytest.mark.parametrize("task", MANIP)
+def test_manipulate_reward_per_sample_and_symmetric_option(task, native_envs):
+    env = native_envs(task)
+    ref = gymref.make(task)
+    rng = np.random.default_rng(2)
+    for near in (True, False):
+        ag, g = _goal_pairs(rng, 300, near)
+        ours = np.asarray(env.compute_reward(jnp.asarray(ag, jnp.float32), jnp.asarray(g, jnp.float32)))
+        # per sample: the reference's batched Pen path overwrites a row instead of the z angle
+        theirs = np.array([ref.compute_reward(ag[i], g[i], {}) for i in range(len(ag))])
+        d_pos, d_rot = (np.array(x) for x in zip(*[ref._goal_distance(ag[i], g[i]) for i in range(len(ag))]))
+        clear = (np.abs(d_pos - env.distance_threshold) > 1e-5) & (np.abs(d_rot - 0.1) > 1e-3)
+        assert np.array_equal(ours[clear], theirs[clear])
+        ours_pos, ours_rot = (np.asarray(x) for x in env.goal_distances(jnp.asarray(ag, jnp.float32),
+                                                                       jnp.asarray(g, jnp.float32)))
+        np.testing.assert_allclose(ours_pos, d_pos, atol=1e-5)
+        np.testing.assert_allclose(ours_rot, d_rot, atol=2e-3)
+    # q and −q: different rotations by default (as the reference), the same with the option
+    from goaljax.envs.hand import HandManipulateEnv
+
+    a = jnp.asarray([1.0, 0.9, 0.2, 0.5, 0.5, 0.5, 0.5])
+    b = a.at[3:].multiply(-1.0)
+    assert float(env.is_success(a, b)) == 0.0 and float(env.goal_distances(a, b)[1]) == pytest.approx(2 * np.pi, abs=1e-3)
+    sym = object.__new__(HandManipulateEnv)
+    sym.__dict__.update({**env.__dict__, "rotation_symmetric": True})
+    assert float(sym.is_success(a, b)) == 1.0 and float(sym.goal_distances(a, b)[1]) < 1e-3
+    assert float(sym.is_success(a, a)) == 1.0
+
+
+@pytest.mark.timeout(300)
+def test_manipulate_reset_batch_stays_finite(native_envs):
+    """64 envs: resets on the palm, random actions for a full episode, nothing explodes."""
+    for task, (lo, hi) in {"hand_block": (0.155, 0.19), "hand_pen": (0.135, 0.16)}.items():
+        env = native_envs(task)
+        s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(1), 64))
+        z = np.asarray(s.achieved_goal[:, 2])
+        assert lo < z.min() and z.max() < hi, (task, z.min(), z.max())  # REFERENCE.md §3.3 ranges
+        g = np.asarray(s.desired_goal)
+        np.testing.assert_allclose(np.linalg.norm(g[:, 3:], axis=1), 1.0, atol=1e-5)
+        step = jax.jit(jax.vmap(env.step))
+
+        def run(s, k):
+            return step(s, jax.random.uniform(k, (64, 20), minval=-1, maxval=1)), None
+
+        s, _ = jax.lax.scan(run, s, jax.random.split(jax.random.PRNGKey(2), env.episode_length))
+        obs = np.asarray(s.obs)
+        assert np.isfinite(obs).all() and bool(np.asarray(s.info["physics_ok"]).all())
+        assert np.abs(np.asarray(s.achieved_goal[:, :3]) - np.array([1.0, 0.87, 0.0])).max() < 1.0  # near the hand or floor
