@@ -28,6 +28,7 @@ import numpy as np
 from goaljax.envs import make
 
 TASKS = ["fetch_reach", "fetch_push", "fetch_pick_place", "fetch_slide"]
+HAND = ["hand_reach", "hand_block", "hand_egg", "hand_pen"]  # native/reference only so far
 
 
 def ours(env, n, repeats=2):
@@ -68,11 +69,11 @@ def raw_limit(env, rows, threads):
     the env started from with the mocap target and controls it applied (read back from
     row t+1), then ``n_substeps`` substeps and, for a blocked gripper, the finger pin +
     ``mj_forward``. No JAX, no observations, no Jacobians: the physics ceiling."""
-    from goaljax.envs.physics.mjx_backend import _row_fields
+    from goaljax.envs.physics.base import row_fields
 
     m = env.mj_model
     H, n = rows.shape[0] - 1, rows.shape[1]
-    f = _row_fields(m)
+    f = row_fields(m)
     inputs = rows[:-1].copy()
     for k in ("mocap_pos", "mocap_quat", "ctrl"):
         a, b_ = f[k]
@@ -90,17 +91,17 @@ def raw_limit(env, rows, threads):
     return n * H / (time.perf_counter() - t)
 
 
-def gym_loop(task, steps=2000):
+def gym_loop(task, steps=2000, horizon=50):
     from benchmarks import gymref
 
     env = gymref.make(task)
     env.reset(seed=0)
     rng = np.random.default_rng(0)
-    acts = rng.uniform(-1, 1, (steps, 4))
+    acts = rng.uniform(-1, 1, (steps, env.action_space.shape[0]))
     t = time.perf_counter()
     for i in range(steps):
         env.step(acts[i])
-        if (i + 1) % 50 == 0:
+        if (i + 1) % horizon == 0:
             env.reset()
     return steps / (time.perf_counter() - t)
 
@@ -121,9 +122,10 @@ def main(argv=None):
     print("| task | physics / model | envs | ours (env steps/s) | raw mujoco.batch limit | ours / limit | gymnasium 1-env loop | ours / gym |")
     print("|---|---|---|---|---|---|---|---|")
     for task in args.tasks.split(","):
-        g = gym_loop(task)
+        g = gym_loop(task, horizon=100 if task in HAND[1:] else 50)
         native = {}
-        for variant in args.variants.split(","):
+        variants = ["native/reference"] if task in HAND else args.variants.split(",")
+        for variant in variants:
             physics, model = variant.split("/")
             kw = {"num_threads": threads} if physics == "native" else {}
             env = make(task, physics, model=model, **kw)

@@ -152,3 +152,22 @@ def check_ctrl_shapes(spec: PhysicsSpec, mocap_delta: jax.Array, ctrl: jax.Array
         raise ValueError(f"mocap_delta must have shape ({spec.nmocap_delta},), got {mocap_delta.shape}")
     if ctrl.shape != (spec.model.nu,):
         raise ValueError(f"ctrl must have shape ({spec.model.nu},), got {ctrl.shape}")
+
+
+def row_fields(m: mujoco.MjModel) -> dict:
+    """Offsets of each component inside an mjSTATE_INTEGRATION row."""
+    order = [
+        ("time", mujoco.mjtState.mjSTATE_TIME), ("qpos", mujoco.mjtState.mjSTATE_QPOS),
+        ("qvel", mujoco.mjtState.mjSTATE_QVEL), ("act", mujoco.mjtState.mjSTATE_ACT),
+        ("qacc_warmstart", mujoco.mjtState.mjSTATE_WARMSTART), ("ctrl", mujoco.mjtState.mjSTATE_CTRL),
+        ("qfrc_applied", mujoco.mjtState.mjSTATE_QFRC_APPLIED),
+        ("xfrc_applied", mujoco.mjtState.mjSTATE_XFRC_APPLIED),
+        ("eq_active", mujoco.mjtState.mjSTATE_EQ_ACTIVE), ("mocap_pos", mujoco.mjtState.mjSTATE_MOCAP_POS),
+        ("mocap_quat", mujoco.mjtState.mjSTATE_MOCAP_QUAT),
+    ]
+    out, a = {}, 0
+    for k, bit in order:
+        n = mujoco.mj_stateSize(m, bit)
+        out[k] = (a, a + n)
+        a += n
+    return out

@@ -18,7 +18,7 @@ from flax import struct
 from mujoco import mjx
 from mujoco.mjx._src import support
 
-from goaljax.envs.physics.base import Backend, PhysicsSpec, Readings, check_ctrl_shapes
+from goaljax.envs.physics.base import Backend, PhysicsSpec, Readings, check_ctrl_shapes, row_fields
 
 
 @struct.dataclass
@@ -47,7 +47,7 @@ class MjxBackend(Backend):
         self._ctrl_adr = jnp.asarray(spec.ctrl_qpos_adr)
         self._zero = jnp.asarray(np.asarray(spec.zero_qpos_after_step, np.int32))
         self._scale = jnp.asarray(spec.mocap_scale, jnp.float32)
-        self._fields = _row_fields(m)
+        self._fields = row_fields(m)
 
     # ----- host side -----------------------------------------------------------------
     def from_state_row(self, row: np.ndarray) -> MjxState:
@@ -128,22 +128,3 @@ class MjxBackend(Backend):
         if len(spec.zero_qpos_after_step):
             d = mjx.forward(self.mx, d.replace(qpos=d.qpos.at[self._zero].set(0.0)))
         return self._pack(d)
-
-
-def _row_fields(m: mujoco.MjModel) -> dict:
-    """Offsets of each component inside an mjSTATE_INTEGRATION row."""
-    order = [
-        ("time", mujoco.mjtState.mjSTATE_TIME), ("qpos", mujoco.mjtState.mjSTATE_QPOS),
-        ("qvel", mujoco.mjtState.mjSTATE_QVEL), ("act", mujoco.mjtState.mjSTATE_ACT),
-        ("qacc_warmstart", mujoco.mjtState.mjSTATE_WARMSTART), ("ctrl", mujoco.mjtState.mjSTATE_CTRL),
-        ("qfrc_applied", mujoco.mjtState.mjSTATE_QFRC_APPLIED),
-        ("xfrc_applied", mujoco.mjtState.mjSTATE_XFRC_APPLIED),
-        ("eq_active", mujoco.mjtState.mjSTATE_EQ_ACTIVE), ("mocap_pos", mujoco.mjtState.mjSTATE_MOCAP_POS),
-        ("mocap_quat", mujoco.mjtState.mjSTATE_MOCAP_QUAT),
-    ]
-    out, a = {}, 0
-    for k, bit in order:
-        n = mujoco.mj_stateSize(m, bit)
-        out[k] = (a, a + n)
-        a += n
-    return out
