@@ -56,7 +56,33 @@ def robot_joints(m: mujoco.MjModel) -> list[str]:
     return [n for n in names if n and n.startswith("robot")]
 
 
-class HandReachEnv(GoalEnv):
+class _HandEnv(GoalEnv):
+    """What every hand task shares: the actuation step and starting from a physics state."""
+
+    def reset_to(self, physics, goal: jax.Array) -> State:
+        ps, rd = self.backend.forward(physics)
+        obs, ag = self._obs(rd)
+        goal = jnp.asarray(goal, jnp.float32)
+        zero = jnp.zeros((), jnp.float32)
+        success = self.is_success(ag, goal)
+        return State(physics=ps, init_physics=ps, obs=obs, achieved_goal=ag, desired_goal=goal, reward=zero,
+                     success=success, done=zero, t=jnp.zeros((), jnp.int32), metrics={"success": success},
+                     info={"truncation": zero, "physics_ok": rd.ok})
+
+    def step(self, state: State, action: jax.Array) -> State:
+        a = self._check_action(action)
+        ps, rd = self.backend.step(state.physics, jnp.zeros(0, jnp.float32), a)
+        obs, ag = self._obs(rd)
+        g = state.desired_goal
+        t = state.t + 1
+        done = (t >= self.episode_length).astype(jnp.float32)
+        success = self.is_success(ag, g)
+        return state.replace(physics=ps, obs=obs, achieved_goal=ag, reward=self.compute_reward(ag, g),
+                             success=success, done=done, t=t, metrics={**state.metrics, "success": success},
+                             info={**state.info, "truncation": done, "physics_ok": rd.ok})
+
+
+class HandReachEnv(_HandEnv):
     name = "hand_reach"
     action_size = 20
     goal_size = 15
@@ -107,28 +133,6 @@ class HandReachEnv(GoalEnv):
         ps = self.backend.with_qpos_offset(self.reset_row, jnp.zeros(self.mj_model.nq, jnp.float32))
         return self.reset_to(ps, self._sample_goal(key))
 
-    def reset_to(self, physics, goal: jax.Array) -> State:
-        ps, rd = self.backend.forward(physics)
-        obs, ag = self._obs(rd)
-        goal = jnp.asarray(goal, jnp.float32)
-        zero = jnp.zeros((), jnp.float32)
-        success = self.is_success(ag, goal)
-        return State(physics=ps, init_physics=ps, obs=obs, achieved_goal=ag, desired_goal=goal, reward=zero,
-                     success=success, done=zero, t=jnp.zeros((), jnp.int32), metrics={"success": success},
-                     info={"truncation": zero, "physics_ok": rd.ok})
-
-    def step(self, state: State, action: jax.Array) -> State:
-        a = self._check_action(action)
-        ps, rd = self.backend.step(state.physics, jnp.zeros(0, jnp.float32), a)
-        obs, ag = self._obs(rd)
-        g = state.desired_goal
-        t = state.t + 1
-        done = (t >= self.episode_length).astype(jnp.float32)
-        success = self.is_success(ag, g)
-        return state.replace(physics=ps, obs=obs, achieved_goal=ag, reward=self.compute_reward(ag, g),
-                             success=success, done=done, t=t, metrics={**state.metrics, "success": success},
-                             info={**state.info, "truncation": done, "physics_ok": rd.ok})
-
     def _obs(self, rd):
         """reach.py:418-428: robot qpos (24), qvel (24, rad/s), fingertip positions (15)."""
         ag = rd.site_pos.reshape(15)
@@ -147,7 +151,7 @@ TARGET_POSITION_RANGE = np.array([(-0.04, 0.04), (-0.06, 0.02), (0.0, 0.06)])  #
 ROTATION_THRESHOLD = 0.1
 
 
-class HandManipulateEnv(GoalEnv):
+class HandManipulateEnv(_HandEnv):
     """HandManipulate{Block,Egg,Pen}-v1: target position 'random', rotation 'xyz'.
 
     Reset (manipulate.py:154-224): object quat ← quat0 · q(angle ~ U(−π, π), axis ~
@@ -267,18 +271,6 @@ class HandManipulateEnv(GoalEnv):
         quat = R.quat_from_angle_and_axis(jax.random.uniform(k_a, (), minval=-jnp.pi, maxval=jnp.pi),
                                           jax.random.uniform(k_x, (3,), minval=-1.0, maxval=1.0))
         return jnp.concatenate([pos, quat])
-
-    def reset_to(self, physics, goal: jax.Array) -> State:
-        ps, rd = self.backend.forward(physics)
-        obs, ag = self._obs(rd)
-        goal = jnp.asarray(goal, jnp.float32)
-        zero = jnp.zeros((), jnp.float32)
-        success = self.is_success(ag, goal)
-        return State(physics=ps, init_physics=ps, obs=obs, achieved_goal=ag, desired_goal=goal, reward=zero,
-                     success=success, done=zero, t=jnp.zeros((), jnp.int32), metrics={"success": success},
-                     info={"truncation": zero, "physics_ok": rd.ok})
-
-    step = HandReachEnv.step
 
     def _obs(self, rd):
         """manipulate.py:298-314: robot qpos, qvel, object qvel (6), object qpos (7)."""
