@@ -50,19 +50,11 @@ def make(name: str, physics: str = "auto", model: str | None = None, num_threads
         from goaljax.envs.point2d import Point2D
 
         return Point2D()
-    if name in _HAND:
-        if backend == "mjx" or model == "pruned":
-            raise ValueError(f"{name}: the pruned hand model (needed by MJX) is not built yet; "
-                             "use physics='native' with model='reference'")
-        from goaljax.envs.hand import HandManipulateEnv, HandReachEnv
-        from goaljax.envs.physics.native import NativeBackend
-
-        if name == "hand_reach":
-            return HandReachEnv(NativeBackend, "reference", num_threads=num_threads)
-        return HandManipulateEnv(name, NativeBackend, "reference", rotation_symmetric=rotation_symmetric,
-                                 num_threads=num_threads)
     if model is None:
         model = "reference" if backend == "native" else "pruned"
+    if name == "hand_egg" and backend == "mjx":
+        raise ValueError("hand_egg: MJX has no ellipsoid-box collision, and the egg's mesh stand-in is not "
+                         "built yet; use physics='native'")
     if backend == "mjx" and model == "reference":
         raise ValueError(
             f"{name}: MJX cannot load the reference model (mesh geoms with margins); "
@@ -76,6 +68,12 @@ def make(name: str, physics: str = "auto", model: str | None = None, num_threads
         from goaljax.envs.physics.mjx_backend import MjxBackend as cls
 
         kw = {}
+    if name in _HAND:
+        from goaljax.envs.hand import HandManipulateEnv, HandReachEnv
+
+        if name == "hand_reach":
+            return HandReachEnv(cls, model, **kw)
+        return HandManipulateEnv(name, cls, model, rotation_symmetric=rotation_symmetric, **kw)
     from goaljax.envs.fetch import FetchEnv
 
     return FetchEnv(name, cls, model, **kw)

@@ -91,10 +91,13 @@ class HandReachEnv(_HandEnv):
     n_substeps = 20
 
     def __init__(self, backend_cls, model: str = "reference", **backend_kw):
-        if model != "reference":
-            raise ValueError("hand_reach: only model='reference' exists so far (the pruned hand is not built yet)")
         self.model = model
-        m = load_spec("hand/reach.xml").compile()
+        spec = load_spec("hand/reach.xml")
+        if model == "pruned":
+            from goaljax.envs.hand_pruned import prune_reach
+
+            prune_reach(spec)
+        m = spec.compile()
         self.mj_model = m
         d = mujoco.MjData(m)
         for name, v in REACH_INITIAL_QPOS.items():  # _env_setup (reach.py:408-416)
@@ -179,11 +182,14 @@ class HandManipulateEnv(_HandEnv):
 
     def __init__(self, name: str, backend_cls, model: str = "reference", rotation_symmetric: bool = False,
                  **backend_kw):
-        if model != "reference":
-            raise ValueError(f"{name}: only model='reference' exists so far (the pruned hand is not built yet)")
         xml, self.randomize_rotation, self.ignore_z, self.distance_threshold = MANIPULATE[name]
         self.name, self.model, self.rotation_symmetric = name, model, rotation_symmetric
-        m = load_spec(xml).compile()
+        spec = load_spec(xml)
+        if model == "pruned":
+            from goaljax.envs.hand_pruned import prune
+
+            prune(spec)
+        m = spec.compile()
         self.mj_model = m
         d = mujoco.MjData(m)
         mujoco.mj_forward(m, d)  # _env_setup with no initial_qpos

@@ -72,8 +72,10 @@ def test_hand_reach_vmap_64_deterministic_and_bad_input(reach):
         env.step(jax.tree.map(lambda x: x[0], s), jnp.zeros(4))
     from goaljax.envs import make
 
-    with pytest.raises(ValueError, match="pruned hand model .* not built yet"):
-        make("hand_reach", "mjx")
+    with pytest.raises(ValueError, match="hand_egg: MJX has no ellipsoid-box collision"):
+        make("hand_egg", "mjx")
+    with pytest.raises(ValueError, match="MJX cannot load the reference model"):
+        make("hand_block", "mjx", model="reference")
 
 
 MANIP = ["hand_block", "hand_egg", "hand_pen"]
@@ -165,3 +167,68 @@ def test_manipulate_reset_batch_stays_finite(native_envs):
         obs = np.asarray(s.obs)
         assert np.isfinite(obs).all() and bool(np.asarray(s.info["physics_ok"]).all())
         assert np.abs(np.asarray(s.achieved_goal[:, :3]) - np.array([1.0, 0.87, 0.0])).max() < 1.0  # near the hand or floor
+
+
+@pytest.mark.timeout(900)
+def test_pruned_block_mjx_tracks_native_full_episode():
+    """Same pruned model, same start states and actions: MJX (float32) vs native (float64).
+    Measured object-position gap 0.5-0.9 mm over the first 5 steps (contact-rich, so it
+    grows later); both stay finite and inside the workspace for a full episode."""
+    from goaljax.envs import make
+
+    n = 4
+    nat, mj = make("hand_block", "native", model="pruned"), make("hand_block", "mjx", model="pruned")
+    s = jax.jit(jax.vmap(nat.reset))(jax.random.split(jax.random.PRNGKey(0), n))
+    sm = jax.jit(jax.vmap(mj.reset_to))(mj.backend.from_state_row(np.asarray(nat.backend.to_state_row(s.physics))),
+                                        s.desired_goal)
+    np.testing.assert_allclose(np.asarray(sm.obs), np.asarray(s.obs), atol=1e-5)
+    acts = jax.random.uniform(jax.random.PRNGKey(1), (nat.episode_length, n, 20), minval=-1, maxval=1)
+
+    def roll(env, s):
+        def body(s, a):
+            s = jax.vmap(env.step)(s, a)
+            return s, s.achieved_goal
+
+        return jax.jit(lambda s: jax.lax.scan(body, s, acts))(s)
+
+    (_, ag_n), (_, ag_m) = roll(nat, s), roll(mj, sm)
+    ag_n, ag_m = np.asarray(ag_n), np.asarray(ag_m)
+    assert np.isfinite(ag_m).all() and np.isfinite(ag_n).all()
+    gap = np.abs(ag_n[:5, :, :3] - ag_m[:5, :, :3]).max()
+    assert gap < 3e-3, gap
+    for ag in (ag_n, ag_m):  # near the hand, or on the floor below it
+        assert np.abs(ag[..., :2] - np.array([1.0, 0.87])).max() < 0.5 and ag[..., 2].min() > -0.05
+
+
+@pytest.mark.timeout(600)
+def test_pruned_hand_holds_and_drops(native_envs):
+    """The pruned model keeps the task physical: with the actuators at their centres the
+    block rests on the palm for a whole episode; random actions turn it (and, as in the
+    reference, do not drop it within 100 steps); they drop the pen (all 16 in both the
+    reference and the pruned model, measured)."""
+    from goaljax.envs import make
+
+    env = make("hand_block", "native", model="pruned")
+    n = 32
+    s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(3), n))
+    step = jax.jit(jax.vmap(env.step))
+
+    def run(s, act):
+        def body(s, a):
+            return step(s, a), None
+
+        return jax.jit(lambda s: jax.lax.scan(body, s, act)[0])(s)
+
+    still = run(s, jnp.zeros((env.episode_length, n, 20)))
+    z = np.asarray(still.achieved_goal[:, 2])
+    assert (z > 0.04).all(), z
+    rand = jax.random.uniform(jax.random.PRNGKey(4), (env.episode_length, n, 20), minval=-1, maxval=1)
+    wild = run(s, rand)
+    assert np.isfinite(np.asarray(wild.obs)).all()
+    moved = np.abs(np.asarray(wild.achieved_goal[:, 3:]) - np.asarray(s.achieved_goal[:, 3:])).max(1)
+    assert (moved > 0.1).mean() > 0.5  # the fingers turn the block
+    pen = make("hand_pen", "native", model="pruned")
+    sp = jax.jit(jax.vmap(pen.reset))(jax.random.split(jax.random.PRNGKey(3), n))
+    step = jax.jit(jax.vmap(pen.step))
+    dropped = run(sp, rand)
+    assert (np.asarray(dropped.achieved_goal[:, 2]) < 0.04).mean() > 0.5
