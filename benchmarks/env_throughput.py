@@ -28,7 +28,7 @@ import numpy as np
 from goaljax.envs import make
 
 TASKS = ["fetch_reach", "fetch_push", "fetch_pick_place", "fetch_slide"]
-HAND = ["hand_reach", "hand_block", "hand_egg", "hand_pen"]  # native/reference only so far
+HAND = ["hand_reach", "hand_block", "hand_egg", "hand_pen"]
 
 
 def ours(env, n, repeats=2):
@@ -124,7 +124,9 @@ def main(argv=None):
     for task in args.tasks.split(","):
         g = gym_loop(task, horizon=100 if task in HAND[1:] else 50)
         native = {}
-        variants = ["native/reference"] if task in HAND else args.variants.split(",")
+        variants = args.variants.split(",")
+        if task == "hand_egg":  # MJX has no ellipsoid-box collision (README)
+            variants = [v for v in variants if not v.startswith("mjx")]
         for variant in variants:
             physics, model = variant.split("/")
             kw = {"num_threads": threads} if physics == "native" else {}
