@@ -430,7 +430,9 @@ class GoalTrainer:
                                extra_actor_loss=self.extra_loss, aux=aux)
 
         p, losses = jax.lax.scan(one, b.params, jax.random.split(key, d.n_batches))
-        losses = jax.tree.map(jnp.mean, losses)
+        z = jnp.zeros(())
+        losses = jax.tree.map(jnp.mean, losses) if d.n_batches else {
+            "critic_loss": z, "actor_loss": z, "imitation_loss": z, "q_filter_pass": z}
         return c.replace(base=b.replace(params=ddpg.polyak_update(p, d.polyak))), losses
 
     # ----- iteration and chunk ---------------------------------------------------------------
