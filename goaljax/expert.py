@@ -191,10 +191,12 @@ def success_rate(env, policy: Callable, episodes: int, seed: int = 0, chunk: int
 
 # ----- export from a training run ------------------------------------------------------
 def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000,
-           command: str | None = None, select_episodes: int = 1000) -> dict:
-    """Take a run's last checkpoint; pick the seed (best success on ``select_episodes``
-    goals, unless given); measure it on ``episodes`` *other* fresh goals; save it to
-    ``out`` as an expert. Returns the manifest."""
+           command: str | None = None, select_episodes: int = 1000, step: int | None = None,
+           force: bool = False) -> dict:
+    """Take a run's checkpoint (the last, or ``step``); pick the seed (best success on
+    ``select_episodes`` goals, unless given); measure it on ``episodes`` *other* fresh
+    goals; save it to ``out`` as an expert, unless an expert already there measured
+    better (``force`` overrides). Returns the manifest."""
     import orbax.checkpoint as ocp
 
     from goaljax.config import Config
@@ -210,14 +212,22 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
     if cfg.run.algo not in ("her", "ddpg"):
         raise ExpertError(f"{run_dir}: export takes an --algo her or ddpg run, this one is --algo {cfg.run.algo}")
     task, resolved = cfg.env.task, raw.get("resolved", {})
-    env = make(task, resolved.get("physics", cfg.env.physics), model=resolved.get("model", cfg.env.model))
+    from goaljax.envs import MODELS, PHYSICS
+
+    physics = resolved.get("physics") if resolved.get("physics") in PHYSICS else cfg.env.physics
+    model = resolved.get("model") if resolved.get("model") in MODELS else cfg.env.model
+    env = make(task, physics, model=model)  # the backend and model it trained on
     tr = make_trainer(cfg, env)
     seeds = list(range(cfg.run.seed, cfg.run.seed + cfg.run.num_seeds))
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
     mngr = ocp.CheckpointManager(os.path.abspath(os.path.join(run_dir, CKPT)))
-    step = mngr.latest_step()
-    if step is None:
+    steps = list(mngr.all_steps())
+    if not steps:
         raise ExpertError(f"{run_dir}: no checkpoint in {os.path.join(run_dir, CKPT)}")
+    if step is None:
+        step = max(steps)
+    elif step not in steps:
+        raise ExpertError(f"{run_dir}: no checkpoint {step} (kept: {sorted(steps)})")
     abstract = jax.eval_shape(jax.vmap(tr.init), keys)
     restored = mngr.restore(step, args=ocp.args.Composite(
         carry=ocp.args.StandardRestore(abstract), host=ocp.args.JsonRestore()))
@@ -249,6 +259,7 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
         "algo": cfg.run.algo,
         "trained_env_steps": int(host["chunk"]) * cfg.run.eval_every * per_iter,
         "seed": seeds[idx],
+        "checkpoint": int(step),
         "train_wall_s": round(float(host["wall_s"]), 1),
         "train_wall_note": f"wall time of the whole run ({len(seeds)} seed(s) in one program)",
         "physics": env.physics,
@@ -266,6 +277,13 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
             "episodes": select_episodes, "success": dict(zip(map(str, seeds), scores))},
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
+    old = os.path.join(out, MANIFEST)
+    if os.path.isfile(old) and not force:
+        prev = json.load(open(old))["success"]["rate"]
+        if prev > rate:
+            print(f"kept the expert already in {out}: it measured {prev:.4f}, this one {rate:.4f} "
+                  "(pass --force to replace it)", file=sys.stderr)
+            return man
     save(out, params, man)
     return man
 
@@ -313,6 +331,8 @@ def main(argv=None) -> int:
     px.add_argument("--seed", type=int, default=None, help="default: the best seed on 1000 goals")
     px.add_argument("--episodes", type=int, default=1000)
     px.add_argument("--command", default=None, help="the command that trained it (for the manifest)")
+    px.add_argument("--step", type=int, default=None, help="checkpoint to export (default: the last)")
+    px.add_argument("--force", action="store_true", help="replace an existing expert that measured better")
     a = p.parse_args(argv)
     try:
         if a.cmd == "list":
@@ -336,7 +356,7 @@ def main(argv=None) -> int:
             print(f"{a.task} expert={a.expert or 'shipped'} {env.physics}/{env.model}: success {rate:.4f} "
                   f"over {a.episodes} fresh goals ({time.time() - t0:.1f} s)")
             return 0
-        man = export(a.run_dir, a.out, a.seed, a.episodes, a.command)
+        man = export(a.run_dir, a.out, a.seed, a.episodes, a.command, step=a.step, force=a.force)
         print(f"{man['task']}: seed {man['seed']}, success {man['success']['rate']:.4f} over "
               f"{man['success']['episodes']} goals -> {a.out}")
         return 0

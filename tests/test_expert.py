@@ -136,3 +136,29 @@ def test_cli_eval_and_errors(capsys):
     assert "success 1.0000 over 50" in capsys.readouterr().out
     assert ex.main(["eval", "nope"]) == 2
     assert "unknown task 'nope'" in capsys.readouterr().err
+
+
+@pytest.mark.timeout(600)
+def test_export_from_a_run_and_never_replace_a_better_expert(tmp_path, capsys):
+    from goaljax import train
+
+    run = str(tmp_path / "run")
+    assert train.main(["--task", "point2d", "--algo", "her", "--num_envs", "8", "--eval_every", "2",
+                       "--eval_episodes", "16", "--buffer_episodes", "200", "--n_batches", "4", "--hidden", "32",
+                       "--num_seeds", "2", "--total_env_steps", "800", "--logdir", run]) == 0
+    out = str(tmp_path / "exp")
+    man = ex.export(run, out, episodes=50, select_episodes=50)
+    assert man["task"] == "point2d" and man["seed"] in (0, 1) and man["trained_env_steps"] == 800
+    e = ex.load("point2d", out)
+    assert e.hidden == 32 and e.manifest["success"]["episodes"] == 50
+    # an expert that measured better is kept unless forced
+    mp = os.path.join(out, ex.MANIFEST)
+    m = json.load(open(mp))
+    m["success"]["rate"] = 2.0
+    json.dump(m, open(mp, "w"))
+    ex.export(run, out, episodes=50, select_episodes=50, seed=0)
+    assert json.load(open(mp))["success"]["rate"] == 2.0 and "kept the expert" in capsys.readouterr().err
+    ex.export(run, out, episodes=50, select_episodes=50, seed=0, force=True)
+    assert json.load(open(mp))["success"]["rate"] <= 1.0
+    with pytest.raises(ex.ExpertError, match="no checkpoint 99"):
+        ex.export(run, out, step=99)
