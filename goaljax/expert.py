@@ -224,33 +224,41 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
     steps = list(mngr.all_steps())
     if not steps:
         raise ExpertError(f"{run_dir}: no checkpoint in {os.path.join(run_dir, CKPT)}")
-    if step is None:
-        step = max(steps)
-    elif step not in steps:
+    if step == "best":
+        candidates = sorted(steps)
+    elif step is None:
+        candidates = [max(steps)]
+    elif int(step) in steps:
+        candidates = [int(step)]
+    else:
         raise ExpertError(f"{run_dir}: no checkpoint {step} (kept: {sorted(steps)})")
+    if seed is not None and seed not in seeds:
+        raise ExpertError(f"{run_dir}: seed {seed} not in the run (seeds {seeds})")
     abstract = jax.eval_shape(jax.vmap(tr.init), keys)
-    restored = mngr.restore(step, args=ocp.args.Composite(
-        carry=ocp.args.StandardRestore(abstract), host=ocp.args.JsonRestore()))
-    carry, host = restored["carry"], restored["host"]
-    mngr.close()
-
-    def frozen(i):
-        c = jax.tree.map(lambda x: x[i], carry)
-        return {"actor": c.params.actor, "o_mean": c.o_norm.mean, "o_std": c.o_norm.std,
-                "g_mean": c.g_norm.mean, "g_std": c.g_norm.std}
-
     d = cfg.ddpg
     mk = lambda p: Expert(task, p, d.hidden, d.layers, env.action_size, d.clip_obs, d.norm_clip, {}, out)
-    if seed is None:
-        scores = [success_rate(env, mk(frozen(i)), select_episodes, seed=10_000 + i) for i in range(len(seeds))]
-        idx = int(np.argmax(scores))
-        print(f"selection on {select_episodes} goals per seed: " +
-              ", ".join(f"seed {s}: {v:.3f}" for s, v in zip(seeds, scores)), file=sys.stderr)
-    else:
-        if seed not in seeds:
-            raise ExpertError(f"{run_dir}: seed {seed} not in the run (seeds {seeds})")
-        idx, scores = seeds.index(seed), None
-    params = jax.tree.map(np.asarray, frozen(idx))
+    best, scores = None, {}
+    for st in candidates:  # each checkpoint's seeds on the same selection goals
+        restored = mngr.restore(st, args=ocp.args.Composite(
+            carry=ocp.args.StandardRestore(abstract), host=ocp.args.JsonRestore()))
+        carry, host_st = restored["carry"], restored["host"]
+        for i, s_ in enumerate(seeds):
+            if seed is not None and s_ != seed:
+                continue
+            c = jax.tree.map(lambda x: x[i], carry)
+            p_ = jax.tree.map(np.asarray, {"actor": c.params.actor, "o_mean": c.o_norm.mean, "o_std": c.o_norm.std,
+                                           "g_mean": c.g_norm.mean, "g_std": c.g_norm.std})
+            v = success_rate(env, mk(p_), select_episodes, seed=10_000 + i) if (
+                seed is None or len(candidates) > 1) else None
+            scores[f"checkpoint {st} seed {s_}"] = v
+            if best is None or (v is not None and v > best[0]):
+                best = (v if v is not None else -1.0, st, i, p_, host_st)
+        del carry
+    mngr.close()
+    if any(v is not None for v in scores.values()):
+        print(f"selection on {select_episodes} goals: " +
+              ", ".join(f"{k}: {v:.3f}" for k, v in scores.items()), file=sys.stderr)
+    _, step, idx, params, host = best
     t0 = time.time()
     rate = success_rate(env, mk(params), episodes, seed=20_000)  # goals disjoint from selection's keys
     per_iter = cfg.env.num_envs * env.episode_length
@@ -273,8 +281,7 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
         "success": {"rate": rate, "episodes": episodes, "physics": env.physics, "model": env.model,
                     "goals": "fresh resets from PRNGKey(20000), not those used to pick the seed",
                     "eval_wall_s": round(time.time() - t0, 1)},
-        "seed_selection": None if scores is None else {
-            "episodes": select_episodes, "success": dict(zip(map(str, seeds), scores))},
+        "seed_selection": {"episodes": select_episodes, "success": scores},
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
     old = os.path.join(out, MANIFEST)
@@ -331,7 +338,8 @@ def main(argv=None) -> int:
     px.add_argument("--seed", type=int, default=None, help="default: the best seed on 1000 goals")
     px.add_argument("--episodes", type=int, default=1000)
     px.add_argument("--command", default=None, help="the command that trained it (for the manifest)")
-    px.add_argument("--step", type=int, default=None, help="checkpoint to export (default: the last)")
+    px.add_argument("--step", default=None, help="checkpoint to export: a number, or best (each kept one "
+                                                  "scored on the selection goals); default: the last")
     px.add_argument("--force", action="store_true", help="replace an existing expert that measured better")
     a = p.parse_args(argv)
     try:

@@ -162,3 +162,5 @@ def test_export_from_a_run_and_never_replace_a_better_expert(tmp_path, capsys):
     assert json.load(open(mp))["success"]["rate"] <= 1.0
     with pytest.raises(ex.ExpertError, match="no checkpoint 99"):
         ex.export(run, out, step=99)
+    m = ex.export(run, str(tmp_path / "best"), episodes=50, select_episodes=50, step="best")
+    assert len(m["seed_selection"]["success"]) == 2 and m["checkpoint"] == 1  # 1 checkpoint × 2 seeds
