@@ -15,4 +15,4 @@ case "$task" in
   *) echo "error: no expert recipe for task '$task' (have: fetch_reach fetch_push fetch_pick_place fetch_slide point2d)" >&2; exit 2 ;;
 esac
 if [ "${SKIP_TRAIN:-0}" != 1 ]; then "$train" "$@"; fi
-python -m goaljax.expert export "$run" --out "goaljax/experts/$task" --command "experiments/expert.sh $task"
+python -m goaljax.expert export "$run" --out "goaljax/experts/$task" --step best --command "experiments/expert.sh $task"
