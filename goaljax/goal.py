@@ -301,18 +301,9 @@ class GoalTrainer:
     # ----- query ------------------------------------------------------------------------
     def demo_rollout(self, s, key):
         """The demonstrator from states ``s`` (batched), H steps: Episodes and success."""
-        e = self.base.env
         pol = jax.vmap(self.demonstrator)
-
-        def step(s, k):
-            u = pol(s.obs, s.desired_goal, jax.random.split(k, s.obs.shape[0]))
-            return jax.vmap(e.step)(s, u), (s.obs, s.achieved_goal, u)
-
-        s_T, (obs, ag, u) = jax.lax.scan(step, s, jax.random.split(key, e.episode_length))
-        sw = lambda x: jnp.swapaxes(x, 0, 1)
-        eps = replay.Episodes(obs=jnp.concatenate([sw(obs), s_T.obs[:, None]], 1),
-                              ag=jnp.concatenate([sw(ag), s_T.achieved_goal[:, None]], 1),
-                              g=s_T.desired_goal, u=sw(u))
+        batched = lambda o, g, k: pol(o, g, jax.random.split(k, o.shape[0]))
+        eps, s_T = self.base.rollout_from(s, key, batched)
         return eps, s_T.success
 
     def score_and_query(self, c: GoalCarry, eps: replay.Episodes, s_T, key):

@@ -86,16 +86,21 @@ class Trainer:
 
     def rollout_states(self, c: Carry, key, n: int, policy):
         """As ``rollout``, returning the final env states (success, init_physics) instead."""
-        e = self.env
         k_reset, k_steps = jax.random.split(key)
-        s = jax.vmap(e.reset)(jax.random.split(k_reset, n))
+        s = jax.vmap(self.env.reset)(jax.random.split(k_reset, n))
+        return self.rollout_from(s, k_steps, policy)
+
+    def rollout_from(self, s, key, policy):
+        """H steps of ``policy(obs, goal, key)`` (batched) from env states ``s``:
+        Episodes and the final states."""
+        e = self.env
 
         def step(s, k):
             u = policy(s.obs, s.desired_goal, k)
             s2 = jax.vmap(e.step)(s, u)
             return s2, (s.obs, s.achieved_goal, u)
 
-        s_T, (obs, ag, u) = jax.lax.scan(step, s, jax.random.split(k_steps, e.episode_length))
+        s_T, (obs, ag, u) = jax.lax.scan(step, s, jax.random.split(key, e.episode_length))
         sw = lambda x: jnp.swapaxes(x, 0, 1)  # (H, n, ...) → (n, H, ...)
         eps = replay.Episodes(
             obs=jnp.concatenate([sw(obs), s_T.obs[:, None]], 1),
