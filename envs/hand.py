@@ -249,31 +249,32 @@ class HandManipulateEnv(_HandEnv):
         for _ in range(10):  # settle with ctrl at the centres (_set_action(zeros))
             ps, _ = self.backend.step(ps, jnp.zeros(0, jnp.float32), jnp.zeros(20, jnp.float32))
         _, rd = self.backend.forward(ps)
-        return ps, (rd.site_pos[0, 2] > 0.04) & rd.ok
+        return ps, (rd.site_pos[0, 2] > 0.04) & rd.ok, rd.qpos[self._obj_q : self._obj_q + 3]
 
     def reset(self, key: jax.Array) -> State:
         k_first, k_goal, k_retry = jax.random.split(key, 3)
-        ps, ok = self._attempt(k_first)
+        ps, ok, obj_pos = self._attempt(k_first)
 
         def cond(c):
-            return (~c[2]) & (c[3] < self.max_reset_tries)
+            return (~c[2]) & (c[4] < self.max_reset_tries)
 
         def body(c):
-            k, _, _, n = c
+            k, _, _, _, n = c
             k, sub = jax.random.split(k)
-            ps, ok = self._attempt(sub)
-            return k, ps, ok, n + 1
+            ps, ok, obj_pos = self._attempt(sub)
+            return k, ps, ok, obj_pos, n + 1
 
-        _, ps, ok, _ = jax.lax.while_loop(cond, body, (k_retry, ps, ok, jnp.zeros((), jnp.int32)))
-        return self.reset_to(ps, self._sample_goal(k_goal, ps))
+        _, ps, ok, obj_pos, _ = jax.lax.while_loop(
+            cond, body, (k_retry, ps, ok, obj_pos, jnp.zeros((), jnp.int32)))
+        return self.reset_to(ps, self._sample_goal(k_goal, obj_pos))
 
-    def _sample_goal(self, key, ps):
+    def _sample_goal(self, key, obj_pos):
+        """Goal around the settled object position (read by the on-palm check's forward)."""
         from goaljax.envs import rotations as R
 
         k_p, k_a, k_x = jax.random.split(key, 3)
-        _, rd = self.backend.forward(ps)
         r = jnp.asarray(TARGET_POSITION_RANGE, jnp.float32)
-        pos = rd.qpos[self._obj_q : self._obj_q + 3] + jax.random.uniform(k_p, (3,), minval=r[:, 0], maxval=r[:, 1])
+        pos = obj_pos + jax.random.uniform(k_p, (3,), minval=r[:, 0], maxval=r[:, 1])
         quat = R.quat_from_angle_and_axis(jax.random.uniform(k_a, (), minval=-jnp.pi, maxval=jnp.pi),
                                           jax.random.uniform(k_x, (3,), minval=-1.0, maxval=1.0))
         return jnp.concatenate([pos, quat])
