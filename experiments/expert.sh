@@ -9,4 +9,5 @@ shift
 CHECK_ONLY=1 experiments/her.sh "$task"  # the recipe list lives in her.sh only
 run=experiments/results/${task}_her${TAG:+_$TAG}
 if [ "${SKIP_TRAIN:-0}" != 1 ]; then experiments/her.sh "$task" "$@"; fi
-python -m goaljax.expert export "$run" --out "goaljax/experts/$task" --step best --command "${TAG:+TAG=$TAG }experiments/expert.sh $task"
+# the manifest records the command as run, extra flags included (they decide the run)
+python -m goaljax.expert export "$run" --out "goaljax/experts/$task" --step best --command "${TAG:+TAG=$TAG }experiments/expert.sh $task${*:+ $*}"
