@@ -61,6 +61,8 @@ class RunConfig:
     eval_episodes: int = _f(100, "deterministic evaluation episodes on fresh goals")
     checkpoint_every: int = _f(1, "chunks between checkpoints")
     keep_checkpoints: int = _f(3, "checkpoints kept")
+    keep_best: int = _f(3, "per seed, policy snapshots (actor + normalizers, ~0.5 MB) of its best evaluations "
+                           "kept in LOGDIR/best, for expert export --step best (0: none)")
     stop_success: Optional[str] = _f(None, "stop early once every seed's evaluation success has been >= this "
                                            "in each of its last --stop_evals evaluations (a number in [0, 1], "
                                            "or off); a checkpoint is written there; --resume may change it")
@@ -195,7 +197,7 @@ def validate(cfg: Config) -> None:
         if v <= 0:
             raise ConfigError(f"--{k} must be positive, got {v}")
     nonneg = {"n_batches": d.n_batches, "replay_k": d.replay_k, "num_threads": e.num_threads,
-              "action_l2": d.action_l2, "seed": r.seed}
+              "action_l2": d.action_l2, "seed": r.seed, "keep_best": r.keep_best}
     for k, v in nonneg.items():
         if v < 0:
             raise ConfigError(f"--{k} must be >= 0, got {v}")

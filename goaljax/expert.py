@@ -113,11 +113,7 @@ def load(task: str, path: str | None = None, env=None) -> Expert:
                           f"{(env.observation_size, env.goal_size, env.action_size)}")
     params_dir = os.path.join(os.path.abspath(d), PARAMS)
     try:
-        import orbax.checkpoint as ocp
-
-        with ocp.StandardCheckpointer() as ck:
-            params = ck.restore(params_dir)
-        params = jax.tree.map(jnp.asarray, params)
+        params = jax.tree.map(jnp.asarray, read_params(params_dir))
         for k in ("o_mean", "o_std", "g_mean", "g_std", "actor"):
             params[k]
     except Exception as e:  # noqa: BLE001 - any orbax/IO failure is one line
@@ -198,12 +194,14 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
     """Take a run's checkpoint (the last, or ``step``); pick the seed (best success on
     ``select_episodes`` goals, unless given); measure it on ``episodes`` *other* fresh
     goals; save it to ``out`` as an expert, unless an expert already there measured
-    better (``force`` overrides). Returns the manifest."""
+    better (``force`` overrides). ``step="best"`` scores every kept checkpoint and every
+    policy snapshot of the run's best evaluations (``best/``) on the same selection goals.
+    Returns the manifest."""
     import orbax.checkpoint as ocp
 
     from goaljax.config import Config, with_defaults
     from goaljax.envs import make
-    from goaljax.train import CKPT, CONFIG
+    from goaljax.train import BEST, CKPT, CONFIG, policy_params, snapshot_name, snapshots
     from goaljax.trainer import make_trainer
 
     cfg_path = os.path.join(run_dir, CONFIG)
@@ -240,6 +238,17 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
     d = cfg.ddpg
     mk = lambda p: Expert(task, p, d.hidden, d.layers, env.action_size, d.clip_obs, d.norm_clip, {}, out)
     best, scores = None, {}
+
+    def consider(label, v, st, i, p_, host_st):
+        nonlocal best
+        scores[label] = v
+        if best is None or (v is not None and v > best[0]):
+            best = (v if v is not None else -1.0, st, i, p_, host_st)
+
+    snaps = ([(s_, c) for s_, have in sorted(snapshots(run_dir).items()) if s_ in seeds
+              and (seed is None or s_ == seed) for _, c in sorted(have, key=lambda t: t[1])]
+             if step == "best" else [])
+    score = seed is None or len(candidates) + len(snaps) > 1
     for st in candidates:  # each checkpoint's seeds on the same selection goals
         restored = mngr.restore(st, args=ocp.args.Composite(
             carry=ocp.args.StandardRestore(abstract), host=ocp.args.JsonRestore()))
@@ -247,16 +256,20 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
         for i, s_ in enumerate(seeds):
             if seed is not None and s_ != seed:
                 continue
-            c = jax.tree.map(lambda x: x[i], carry)
-            p_ = jax.tree.map(np.asarray, {"actor": c.params.actor, "o_mean": c.o_norm.mean, "o_std": c.o_norm.std,
-                                           "g_mean": c.g_norm.mean, "g_std": c.g_norm.std})
-            v = success_rate(env, mk(p_), select_episodes, seed=10_000 + i) if (
-                seed is None or len(candidates) > 1) else None
-            scores[f"checkpoint {st} seed {s_}"] = v
-            if best is None or (v is not None and v > best[0]):
-                best = (v if v is not None else -1.0, st, i, p_, host_st)
+            p_ = policy_params(jax.tree.map(lambda x: x[i], carry))
+            consider(f"checkpoint {st} seed {s_}",
+                     success_rate(env, mk(p_), select_episodes, seed=10_000 + i) if score else None,
+                     st, i, p_, host_st)
         del carry
     mngr.close()
+    for s_, c in snaps:  # the best evaluations' policies (goaljax.train.snapshot_if_best)
+        sd = os.path.join(os.path.abspath(run_dir), BEST, snapshot_name(s_, c))
+        info = json.load(open(os.path.join(sd, MANIFEST)))
+        p_ = read_params(os.path.join(sd, PARAMS))
+        i = seeds.index(s_)
+        consider(f"snapshot {c} seed {s_} (eval {info['eval_success']:.2f})",
+                 success_rate(env, mk(p_), select_episodes, seed=10_000 + i), f"best/{snapshot_name(s_, c)}",
+                 i, p_, {"chunk": c, "wall_s": info["wall_s"]})
     if any(v is not None for v in scores.values()):
         print(f"selection on {select_episodes} goals: " +
               ", ".join(f"{k}: {v:.3f}" for k, v in scores.items()), file=sys.stderr)
@@ -269,7 +282,7 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
         "algo": cfg.run.algo,
         "trained_env_steps": int(host["chunk"]) * cfg.run.eval_every * per_iter,
         "seed": seeds[idx],
-        "checkpoint": int(step),
+        "checkpoint": step if isinstance(step, str) else int(step),  # a number, or best/s<seed>-c<chunk>
         "train_wall_s": round(float(host["wall_s"]), 1),
         "train_wall_note": f"wall time of the whole run ({len(seeds)} seed(s) in one program)",
         "physics": env.physics,
@@ -295,6 +308,14 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
             return {**man, "kept_previous": prev}
     save(out, params, man)
     return man
+
+
+def read_params(path: str) -> dict:
+    """The parameter tree saved by ``save`` (as host arrays)."""
+    import orbax.checkpoint as ocp
+
+    with ocp.StandardCheckpointer() as ck:
+        return jax.tree.map(np.asarray, ck.restore(os.path.abspath(path)))
 
 
 def save(out: str, params, manifest: dict) -> None:
@@ -340,8 +361,9 @@ def main(argv=None) -> int:
     px.add_argument("--seed", type=int, default=None, help="default: the best seed on 1000 goals")
     px.add_argument("--episodes", type=int, default=1000)
     px.add_argument("--command", default=None, help="the command that trained it (for the manifest)")
-    px.add_argument("--step", default=None, help="checkpoint to export: a number, or best (each kept one "
-                                                  "scored on the selection goals); default: the last")
+    px.add_argument("--step", default=None, help="checkpoint to export: a number, or best (each kept checkpoint "
+                                                  "and best/ snapshot scored on the selection goals); "
+                                                  "default: the last")
     px.add_argument("--force", action="store_true", help="replace an existing expert that measured better")
     a = p.parse_args(argv)
     try:

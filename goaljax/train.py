@@ -5,7 +5,9 @@ Each chunk is ``eval_every`` iterations plus an evaluation, all in one jitted ca
 (one line per seed per evaluation), TensorBoard scalars and, every
 ``checkpoint_every`` chunks, an orbax checkpoint of the whole carry (atomic: orbax
 writes to a temporary directory and renames it). ``--resume DIR`` restores the last
-checkpoint and continues; the metrics equal those of an uninterrupted run.
+checkpoint and continues; the metrics equal those of an uninterrupted run. Each seed's
+policy at its ``keep_best`` best evaluations is kept in ``best/`` (see snapshot_if_best),
+for ``python -m goaljax.expert export --step best``.
 ``--stop_success X`` ends a run early, with a checkpoint, once every seed has evaluated
 at >= X in each of its last ``--stop_evals`` evaluations.
 """
@@ -25,6 +27,7 @@ CONFIG = "config.json"
 METRICS = "metrics.jsonl"
 QUERIES = "queries.jsonl"  # goals of the queried episodes (python -m goaljax.plot --coverage)
 CKPT = "checkpoints"
+BEST = "best"  # policy snapshots of each seed's best evaluations (see snapshot_if_best)
 
 
 class RunError(RuntimeError):
@@ -107,6 +110,81 @@ def latest_checkpoint(d: str):
     return max(steps) if steps else None
 
 
+# ----- policy snapshots of the best evaluations -------------------------------------------
+# Policies are not monotone in training (an evaluation can drop 0.05 between checkpoints),
+# and the full checkpoints, replay buffers included, are kept only for the last few chunks.
+# So after each evaluation a seed's policy (actor + normalizers, what an expert needs) is
+# saved to LOGDIR/best/s<seed>-c<chunk> when it ranks among that seed's keep_best best
+# evaluations (ties go to the later one); extras are pruned when a checkpoint is written.
+# A resume drops the snapshots taken after its checkpoint, so what is kept equals an
+# uninterrupted run's.
+def snapshot_name(seed: int, chunk: int) -> str:
+    return f"s{seed}-c{chunk}"
+
+
+def snapshots(d: str) -> dict:
+    """seed -> [(eval success, chunk)] of the snapshots in run dir ``d``."""
+    from goaljax.expert import MANIFEST
+
+    out: dict = {}
+    root = os.path.join(d, BEST)
+    for n in sorted(os.listdir(root)) if os.path.isdir(root) else []:
+        path = os.path.join(root, n, MANIFEST)
+        if not n.endswith((".tmp", ".old")) and os.path.isfile(path):  # not a save killed midway
+            info = json.load(open(path))
+            out.setdefault(int(info["seed"]), []).append((float(info["eval_success"]), int(info["chunk"])))
+    return out
+
+
+def _ranks_in(kept: list, success: float, chunk: int, k: int) -> bool:
+    """Would (success, chunk) rank among the ``k`` best of ``kept`` plus itself?"""
+    return k > 0 and sum(1 for v in kept if v > (success, chunk)) < k
+
+
+def policy_params(base) -> dict:
+    """What an expert needs from one seed's DDPG carry, as host arrays."""
+    import jax
+    import numpy as np
+
+    return jax.tree.map(np.asarray, {"actor": base.params.actor, "o_mean": base.o_norm.mean,
+                                     "o_std": base.o_norm.std, "g_mean": base.g_norm.mean,
+                                     "g_std": base.g_norm.std})
+
+
+def snapshot_if_best(d: str, carry, seeds, success, chunk: int, env_steps: int, wall: float, k: int,
+                     eval_episodes: int) -> None:
+    import jax
+
+    from goaljax.expert import save
+
+    have = snapshots(d)
+    base = carry.base if hasattr(carry, "base") else carry  # GoAL wraps the DDPG carry
+    for i, s in enumerate(seeds):
+        v = float(success[i])
+        if _ranks_in(have.get(s, []), v, chunk, k):
+            info = {"seed": s, "chunk": chunk, "env_steps": env_steps, "eval_success": v,
+                    "eval_episodes": eval_episodes, "wall_s": round(wall, 3)}
+            save(os.path.join(d, BEST, snapshot_name(s, chunk)),
+                 policy_params(jax.tree.map(lambda x: x[i], base)), info)
+
+
+def prune_snapshots(d: str, k: int, after_chunk: int | None = None) -> None:
+    """Keep each seed's ``k`` best snapshots; with ``after_chunk``, drop the later ones first
+    (and any leftover of a save that was killed)."""
+    import shutil
+
+    root = os.path.join(d, BEST)
+    if not os.path.isdir(root):
+        return
+    for n in os.listdir(root):
+        if n.endswith((".tmp", ".old")):
+            shutil.rmtree(os.path.join(root, n), ignore_errors=True)
+    for s, have in snapshots(d).items():
+        keep = sorted((v for v in have if after_chunk is None or v[1] <= after_chunk), reverse=True)[:k]
+        for _, c in set(have) - set(keep):
+            shutil.rmtree(os.path.join(root, snapshot_name(s, c)))
+
+
 # ----- the run ---------------------------------------------------------------------------
 class Progress:
     def __init__(self, total: int, num_seeds: int):
@@ -171,6 +249,7 @@ def run(cfg: Config) -> int:
             return 0
         _truncate_metrics(os.path.join(d, METRICS), start_chunk)
         _truncate_metrics(os.path.join(d, QUERIES), start_chunk)
+        prune_snapshots(d, r.keep_best, after_chunk=start_chunk)
         history = _success_history(os.path.join(d, METRICS), seeds)  # for --stop_success
         if thr is not None and held(history, thr, r.stop_evals):
             print(f"{d}: already met --stop_success {thr} (every seed, last {r.stop_evals} evaluations) at "
@@ -225,11 +304,14 @@ def run(cfg: Config) -> int:
             _write_queries(os.path.join(d, QUERIES), m, seeds, ci, r.eval_every, per_iter)
         for i, s in enumerate(seeds):
             history[s].append(float(m["eval_success"][i]))
+        if r.keep_best:
+            snapshot_if_best(d, carry, seeds, m["eval_success"], ci + 1, steps, wall, r.keep_best, r.eval_episodes)
         stop = thr is not None and held(history, thr, r.stop_evals)
         if (ci + 1) % r.checkpoint_every == 0 or ci + 1 == n_chunks or stop:
             mngr.save(ci + 1, args=ocp.args.Composite(
                 carry=ocp.args.StandardSave(carry), host=ocp.args.JsonSave({"chunk": ci + 1, "wall_s": wall})))
             mngr.wait_until_finished()
+            prune_snapshots(d, r.keep_best)
         progress(steps, start_steps, float(m["eval_success"].mean()), done=ci + 1 == n_chunks or stop)
         if stop:
             print(f"stopped at {steps:,} env steps/seed: every seed's success >= {thr} in its last "

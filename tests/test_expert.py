@@ -175,4 +175,8 @@ def test_export_from_a_run_and_never_replace_a_better_expert(tmp_path, capsys):
     with pytest.raises(ex.ExpertError, match="no checkpoint 99"):
         ex.export(run, out, step=99)
     m = ex.export(run, str(tmp_path / "best"), episodes=50, select_episodes=50, step="best")
-    assert len(m["seed_selection"]["success"]) == 2 and m["checkpoint"] == 1  # 1 checkpoint × 2 seeds
+    sel = m["seed_selection"]["success"]  # 1 checkpoint × 2 seeds, and each seed's snapshot of chunk 1
+    assert len(sel) == 4 and m["checkpoint"] == 1  # a tie keeps the checkpoint, scored first
+    for s in (0, 1):  # the snapshot holds the same policy as the checkpoint: same score on the same goals
+        snap = [v for k, v in sel.items() if k.startswith(f"snapshot 1 seed {s} ")]
+        assert snap == [sel[f"checkpoint 1 seed {s}"]]

@@ -50,6 +50,40 @@ def test_resume_equals_uninterrupted_run(tmp_path, capsys):
     assert os.listdir(os.path.join(a, "tb"))
 
 
+@pytest.mark.timeout(600)
+def test_best_snapshots_follow_evaluations_and_resume(tmp_path, capsys):
+    """best/ keeps each seed's 2 best evaluations (ties: the later); a resume drops what was
+    taken after its checkpoint and ends with what an uninterrupted run keeps."""
+    import jax
+    import numpy as np
+
+    from goaljax import expert
+
+    a, b = str(tmp_path / "a"), str(tmp_path / "b")
+    more = ["--num_seeds", "2", "--keep_best", "2", "--checkpoint_every", "2"]
+    assert run_cli(SMALL + more + ["--total_env_steps", "1600", "--logdir", a], capsys)[0] == 0
+    best = lambda d: os.path.join(d, train.BEST)
+    # as if killed after a later, better evaluation, and mid-way through another save: both must go
+    some = os.path.join(best(a), sorted(os.listdir(best(a)))[0], expert.PARAMS)
+    expert.save(os.path.join(best(a), "s0-c9"), expert.read_params(some),
+                {"seed": 0, "chunk": 9, "eval_success": 1.0, "wall_s": 0.0})
+    os.makedirs(os.path.join(best(a), "s0-c8.tmp"))
+    assert run_cli(["--resume", a, "--total_env_steps", "4000"], capsys)[0] == 0
+    assert run_cli(SMALL + more + ["--total_env_steps", "4000", "--logdir", b], capsys)[0] == 0
+    rows = [json.loads(l) for l in open(os.path.join(b, "metrics.jsonl"))]
+    assert len(rows) == 10  # 5 chunks × 2 seeds
+    for s in (0, 1):
+        evals = [(r["success_rate"], r["chunk"]) for r in rows if r["seed"] == s]
+        assert sorted(train.snapshots(b)[s]) == sorted(sorted(evals, reverse=True)[:2])
+    assert sorted(os.listdir(best(a))) == sorted(os.listdir(best(b)))
+    for n in os.listdir(best(b)):
+        info = [{k: v for k, v in json.load(open(os.path.join(best(d), n, expert.MANIFEST))).items()
+                 if k != "wall_s"} for d in (a, b)]
+        assert info[0] == info[1]
+        pa, pb = (jax.tree.leaves(expert.read_params(os.path.join(best(d), n, expert.PARAMS))) for d in (a, b))
+        assert all(np.array_equal(x, y) for x, y in zip(pa, pb))
+
+
 GOAL_SMALL = ["--task", "point2d", "--algo", "goal", "--expert", "scripted", "--num_envs", "8", "--eval_every", "2",
               "--eval_episodes", "16", "--buffer_episodes", "200", "--n_batches", "4", "--hidden", "32",
               "--imitator_hidden", "32", "--num_dropout_masks", "20", "--imitator_steps", "4", "--query_budget", "3"]
