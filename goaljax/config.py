@@ -67,6 +67,9 @@ class RunConfig:
                                            "in each of its last --stop_evals evaluations (a number in [0, 1], "
                                            "or off); a checkpoint is written there; --resume may change it")
     stop_evals: int = _f(3, "evaluations in a row that --stop_success asks of every seed")
+    time_limit: Optional[float] = _f(None, "seconds: stop, with a checkpoint, after the first chunk that ends "
+                                           "past this much time in this sitting (--resume goes on); "
+                                           "a resume does not inherit it")
     logdir: Optional[str] = _f(None, "output directory (default runs/<task>-<algo>-<seed>)")
     resume: Optional[str] = _f(None, "continue the run in this log dir from its last checkpoint")
 
@@ -210,6 +213,8 @@ def validate(cfg: Config) -> None:
     if d.noise_eps < 0:
         raise ConfigError(f"--noise_eps must be >= 0, got {d.noise_eps}")
     stop_threshold(r)  # raises on a bad --stop_success
+    if r.time_limit is not None and not r.time_limit > 0:
+        raise ConfigError(f"--time_limit must be positive (seconds), got {r.time_limit}")
     if d.gamma is not None and not 0 < d.gamma < 1:
         raise ConfigError(f"--gamma must be in (0, 1), got {d.gamma}")
     validate_goal(cfg)

@@ -9,7 +9,8 @@ checkpoint and continues; the metrics equal those of an uninterrupted run. Each 
 policy at its ``keep_best`` best evaluations is kept in ``best/`` (see snapshot_if_best),
 for ``python -m goaljax.expert export --step best``.
 ``--stop_success X`` ends a run early, with a checkpoint, once every seed has evaluated
-at >= X in each of its last ``--stop_evals`` evaluations.
+at >= X in each of its last ``--stop_evals`` evaluations; ``--time_limit S`` ends this
+sitting, with a checkpoint, after the first chunk that ends past S seconds.
 """
 
 from __future__ import annotations
@@ -51,7 +52,7 @@ def resolve(argv=None) -> Config:
             raise ConfigError(f"--resume {d}: {CONFIG} is unreadable or corrupt ({type(e).__name__})")
         if latest_checkpoint(d) is None:
             raise ConfigError(f"--resume {d}: no checkpoint in {os.path.join(d, CKPT)}")
-        run = dataclasses.replace(saved.run, resume=d, logdir=d)
+        run = dataclasses.replace(saved.run, resume=d, logdir=d, time_limit=r.time_limit)  # per sitting
         for k in ("total_env_steps", "stop_success", "stop_evals"):  # when to stop: a resume may change it
             if k in given:
                 run = dataclasses.replace(run, **{k: getattr(r, k)})
@@ -307,15 +308,20 @@ def run(cfg: Config) -> int:
         if r.keep_best:
             snapshot_if_best(d, carry, seeds, m["eval_success"], ci + 1, steps, wall, r.keep_best, r.eval_episodes)
         stop = thr is not None and held(history, thr, r.stop_evals)
-        if (ci + 1) % r.checkpoint_every == 0 or ci + 1 == n_chunks or stop:
+        out_of_time = r.time_limit is not None and time.time() - t0 >= r.time_limit
+        if (ci + 1) % r.checkpoint_every == 0 or ci + 1 == n_chunks or stop or out_of_time:
             mngr.save(ci + 1, args=ocp.args.Composite(
                 carry=ocp.args.StandardSave(carry), host=ocp.args.JsonSave({"chunk": ci + 1, "wall_s": wall})))
             mngr.wait_until_finished()
             prune_snapshots(d, r.keep_best)
-        progress(steps, start_steps, float(m["eval_success"].mean()), done=ci + 1 == n_chunks or stop)
+        progress(steps, start_steps, float(m["eval_success"].mean()), done=ci + 1 == n_chunks or stop or out_of_time)
         if stop:
             print(f"stopped at {steps:,} env steps/seed: every seed's success >= {thr} in its last "
                   f"{r.stop_evals} evaluations (--stop_success); checkpoint {ci + 1} written", file=sys.stderr)
+            break
+        if out_of_time and ci + 1 < n_chunks:
+            print(f"stopped at {steps:,} env steps/seed after {time.time() - t0:,.0f} s (--time_limit "
+                  f"{r.time_limit:g}); checkpoint {ci + 1} written; continue with --resume {d}", file=sys.stderr)
             break
     if tb is not None:
         tb.close()

@@ -53,7 +53,8 @@ def test_resume_equals_uninterrupted_run(tmp_path, capsys):
 @pytest.mark.timeout(600)
 def test_best_snapshots_follow_evaluations_and_resume(tmp_path, capsys):
     """best/ keeps each seed's 2 best evaluations (ties: the later); a resume drops what was
-    taken after its checkpoint and ends with what an uninterrupted run keeps."""
+    taken after its checkpoint and ends with what an uninterrupted run keeps. The first
+    sitting ends by --time_limit: after its first chunk, with a checkpoint."""
     import jax
     import numpy as np
 
@@ -61,15 +62,20 @@ def test_best_snapshots_follow_evaluations_and_resume(tmp_path, capsys):
 
     a, b = str(tmp_path / "a"), str(tmp_path / "b")
     more = ["--num_seeds", "2", "--keep_best", "2", "--checkpoint_every", "2"]
-    assert run_cli(SMALL + more + ["--total_env_steps", "1600", "--logdir", a], capsys)[0] == 0
+    code, err = run_cli(SMALL + more + ["--total_env_steps", "4000", "--time_limit", "0.01", "--logdir", a], capsys)
+    assert code == 0 and "stopped at 800 env steps/seed" in err and f"--resume {a}" in err
+    assert os.listdir(os.path.join(a, "checkpoints")) == ["1"]  # off the --checkpoint_every 2 schedule
     best = lambda d: os.path.join(d, train.BEST)
     # as if killed after a later, better evaluation, and mid-way through another save: both must go
     some = os.path.join(best(a), sorted(os.listdir(best(a)))[0], expert.PARAMS)
     expert.save(os.path.join(best(a), "s0-c9"), expert.read_params(some),
                 {"seed": 0, "chunk": 9, "eval_success": 1.0, "wall_s": 0.0})
     os.makedirs(os.path.join(best(a), "s0-c8.tmp"))
-    assert run_cli(["--resume", a, "--total_env_steps", "4000"], capsys)[0] == 0
+    assert run_cli(["--resume", a], capsys)[0] == 0  # the time limit is not inherited: runs to the end
+    assert json.load(open(os.path.join(a, "config.json")))["run"]["time_limit"] is None
     assert run_cli(SMALL + more + ["--total_env_steps", "4000", "--logdir", b], capsys)[0] == 0
+    assert [json.loads(l) | {"wall_s": 0} for l in open(os.path.join(a, "metrics.jsonl"))] == [
+        json.loads(l) | {"wall_s": 0} for l in open(os.path.join(b, "metrics.jsonl"))]
     rows = [json.loads(l) for l in open(os.path.join(b, "metrics.jsonl"))]
     assert len(rows) == 10  # 5 chunks × 2 seeds
     for s in (0, 1):
@@ -193,6 +199,8 @@ def test_plot_summary_steps_to_threshold(tmp_path, capsys):
     (["--stop_success", "high"], "--stop_success must be a number in [0, 1] or 'off', got 'high'"),
     (["--stop_success", "1.5"], "--stop_success must be a number in [0, 1] or 'off', got '1.5'"),
     (["--stop_evals", "0"], "--stop_evals must be positive, got 0"),
+    (["--time_limit", "0"], "--time_limit must be positive (seconds), got 0.0"),
+    (["--keep_best", "-1"], "--keep_best must be >= 0, got -1"),
     (["--goal_demo_rows", "256"], "--goal_demo_rows (256) must be smaller than --batch_size (256)"),
     (["--task", "fetch_push", "--algo", "ddpg_demo", "--batch_size", "128"],
      "--demo_batch (128) must be smaller than --batch_size (128): the demo rows are part of each minibatch"),
