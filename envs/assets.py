@@ -1,4 +1,6 @@
-"""gymnasium-robotics' MJCF assets, loaded from the installed package (never copied)."""
+"""gymnasium-robotics' MJCF assets, loaded from the installed package (never copied into
+goaljax), or from the folder ``$GOALJAX_ASSETS`` names: a copy of the package's
+``envs/assets`` for a machine where it is not installed (``experiments/device_prep.sh``)."""
 
 from __future__ import annotations
 
@@ -8,8 +10,17 @@ import os
 import mujoco
 
 
+ASSET_ENV = "GOALJAX_ASSETS"  # a copy of gymnasium-robotics' envs/assets (a machine without the package)
+
+
 @functools.lru_cache(maxsize=None)
 def asset_dir() -> str:
+    if os.environ.get(ASSET_ENV):
+        d = os.environ[ASSET_ENV]
+        if not os.path.isdir(os.path.join(d, "hand")) or not os.path.isdir(os.path.join(d, "fetch")):
+            raise FileNotFoundError(f"{ASSET_ENV}={d}: not a copy of gymnasium-robotics' envs/assets "
+                                    "(needs its fetch/ and hand/ folders)")
+        return d
     try:
         import gymnasium_robotics  # noqa: F401  (only its files are used)
     except ImportError as e:  # pragma: no cover - a declared dependency

@@ -176,15 +176,34 @@ def final_states(env, policy: Callable, key, n: int):
     return s
 
 
-def success_rate(env, policy: Callable, episodes: int, seed: int = 0, chunk: int = 1000) -> float:
-    """Deterministic success (last step, like evaluation) over ``episodes`` fresh goals."""
-    chunk = min(chunk, episodes)
-    run = jax.jit(lambda key: final_states(env, policy, key, chunk).success)
+def _rate(run: Callable, episodes: int, seed: int, chunk: int) -> float:
     out, key = [], jax.random.PRNGKey(seed)
     for _ in range(-(-episodes // chunk)):
         key, k = jax.random.split(key)
         out.append(np.asarray(run(k)))
     return float(np.concatenate(out)[:episodes].mean())
+
+
+def success_rate(env, policy: Callable, episodes: int, seed: int = 0, chunk: int = 1000) -> float:
+    """Deterministic success (last step, like evaluation) over ``episodes`` fresh goals."""
+    chunk = min(chunk, episodes)
+    run = jax.jit(lambda key: final_states(env, policy, key, chunk).success)
+    return _rate(run, episodes, seed, chunk)
+
+
+def scorer(env, template: Expert, chunk: int = 1000) -> Callable:
+    """``rate(params, episodes, seed)``: success_rate of ``template`` with other parameters
+    (same goals, same numbers), compiled once per episode chunk size, not once per policy."""
+    compiled: dict = {}
+
+    def rate(params, episodes: int, seed: int) -> float:
+        c = min(chunk, episodes)
+        if c not in compiled:
+            compiled[c] = jax.jit(lambda p, key: final_states(
+                env, lambda o, g: template.apply(p, o, g), key, c).success)
+        return _rate(lambda k: compiled[c](params, k), episodes, seed, c)
+
+    return rate
 
 
 # ----- export from a training run ------------------------------------------------------
@@ -237,6 +256,7 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
     abstract = jax.eval_shape(jax.vmap(tr.init), keys)
     d = cfg.ddpg
     mk = lambda p: Expert(task, p, d.hidden, d.layers, env.action_size, d.clip_obs, d.norm_clip, {}, out)
+    rate_of = scorer(env, mk(None))  # one compile for every candidate
     best, scores = None, {}
 
     def consider(label, v, st, i, p_, host_st):
@@ -258,7 +278,7 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
                 continue
             p_ = policy_params(jax.tree.map(lambda x: x[i], carry))
             consider(f"checkpoint {st} seed {s_}",
-                     success_rate(env, mk(p_), select_episodes, seed=10_000 + i) if score else None,
+                     rate_of(p_, select_episodes, 10_000 + i) if score else None,
                      st, i, p_, host_st)
         del carry
     mngr.close()
@@ -268,14 +288,14 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
         p_ = read_params(os.path.join(sd, PARAMS))
         i = seeds.index(s_)
         consider(f"snapshot {c} seed {s_} (eval {info['eval_success']:.2f})",
-                 success_rate(env, mk(p_), select_episodes, seed=10_000 + i), f"best/{snapshot_name(s_, c)}",
+                 rate_of(p_, select_episodes, 10_000 + i), f"best/{snapshot_name(s_, c)}",
                  i, p_, {"chunk": c, "wall_s": info["wall_s"]})
     if any(v is not None for v in scores.values()):
         print(f"selection on {select_episodes} goals: " +
               ", ".join(f"{k}: {v:.3f}" for k, v in scores.items()), file=sys.stderr)
     _, step, idx, params, host = best
     t0 = time.time()
-    rate = success_rate(env, mk(params), episodes, seed=20_000)  # goals disjoint from selection's keys
+    rate = rate_of(params, episodes, 20_000)  # goals disjoint from selection's keys
     per_iter = cfg.env.num_envs * env.episode_length
     man = {
         "task": task,
@@ -359,7 +379,8 @@ def main(argv=None) -> int:
     px.add_argument("run_dir")
     px.add_argument("--out", required=True)
     px.add_argument("--seed", type=int, default=None, help="default: the best seed on 1000 goals")
-    px.add_argument("--episodes", type=int, default=1000)
+    px.add_argument("--episodes", type=int, default=1000, help="fresh goals the exported expert is measured on")
+    px.add_argument("--select_episodes", type=int, default=1000, help="goals each candidate is scored on")
     px.add_argument("--command", default=None, help="the command that trained it (for the manifest)")
     px.add_argument("--step", default=None, help="checkpoint to export: a number, or best (each kept checkpoint "
                                                   "and best/ snapshot scored on the selection goals); "
@@ -388,7 +409,11 @@ def main(argv=None) -> int:
             print(f"{a.task} expert={a.expert or 'shipped'} {env.physics}/{env.model}: success {rate:.4f} "
                   f"over {a.episodes} fresh goals ({time.time() - t0:.1f} s)")
             return 0
-        man = export(a.run_dir, a.out, a.seed, a.episodes, a.command, step=a.step, force=a.force)
+        if min(a.episodes, a.select_episodes) <= 0:
+            raise ExpertError(f"--episodes and --select_episodes must be positive, got {a.episodes}, "
+                              f"{a.select_episodes}")
+        man = export(a.run_dir, a.out, a.seed, a.episodes, a.command, select_episodes=a.select_episodes,
+                     step=a.step, force=a.force)
         dest = (f"not saved, {a.out} keeps its {man['kept_previous']:.4f}" if "kept_previous" in man
                 else f"-> {a.out}")
         print(f"{man['task']}: seed {man['seed']}, success {man['success']['rate']:.4f} over "

@@ -128,3 +128,30 @@ def test_point2d_dynamics():
     pol = lambda o, g: jnp.clip((g - o) / 0.05, -1, 1)
     fin, _ = rollout(env, jax.random.PRNGKey(4), 256, pol)
     assert float(np.mean(fin.success)) == 1.0
+
+
+def test_assets_from_a_copy(tmp_path, monkeypatch):
+    """$GOALJAX_ASSETS: the models load from a copy of the package's assets (a machine
+    without gymnasium-robotics), the same models; a wrong folder says what it needs."""
+    import shutil
+
+    from goaljax.envs import assets
+
+    orig = assets.asset_dir()
+    ref = assets.load_spec("hand/manipulate_egg.xml").compile()
+    shutil.copytree(orig, tmp_path / "assets")
+    try:
+        monkeypatch.setenv(assets.ASSET_ENV, str(tmp_path / "assets"))
+        assets.asset_dir.cache_clear()
+        assert assets.asset_dir() == str(tmp_path / "assets")
+        m = assets.load_spec("hand/manipulate_egg.xml").compile()
+        assert (m.nq, m.nbody, m.ngeom, m.nmesh) == (ref.nq, ref.nbody, ref.ngeom, ref.nmesh)
+        np.testing.assert_array_equal(m.mesh_vert, ref.mesh_vert)
+        monkeypatch.setenv(assets.ASSET_ENV, str(tmp_path))
+        assets.asset_dir.cache_clear()
+        with pytest.raises(FileNotFoundError, match=r"GOALJAX_ASSETS=.*needs its fetch/ and hand/ folders"):
+            assets.asset_dir()
+    finally:
+        monkeypatch.delenv(assets.ASSET_ENV)
+        assets.asset_dir.cache_clear()
+    assert assets.asset_dir() == orig

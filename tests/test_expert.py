@@ -162,6 +162,9 @@ def test_export_from_a_run_and_never_replace_a_better_expert(tmp_path, capsys):
     assert man["task"] == "point2d" and man["seed"] in (0, 1) and man["trained_env_steps"] == 800
     e = ex.load("point2d", out)
     assert e.hidden == 32 and e.manifest["success"]["episodes"] == 50
+    # export's scorer (compiled once, parameters as an argument) gives success_rate's number
+    from goaljax.envs import make
+    assert man["success"]["rate"] == ex.success_rate(make("point2d"), e, 50, seed=20_000)
     # an expert that measured better is kept unless forced
     mp = os.path.join(out, ex.MANIFEST)
     m = json.load(open(mp))
