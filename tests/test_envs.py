@@ -133,13 +133,15 @@ def test_point2d_dynamics():
 def test_assets_from_a_copy(tmp_path, monkeypatch):
     """$GOALJAX_ASSETS: the models load from a copy of the package's assets (a machine
     without gymnasium-robotics), the same models; a wrong folder says what it needs."""
+    import os
     import shutil
 
     from goaljax.envs import assets
 
     orig = assets.asset_dir()
     ref = assets.load_spec("hand/manipulate_egg.xml").compile()
-    shutil.copytree(orig, tmp_path / "assets")
+    for sub in ("fetch", "hand", "stls", "textures"):  # what experiments/device_prep.sh copies
+        shutil.copytree(os.path.join(orig, sub), tmp_path / "assets" / sub)
     try:
         monkeypatch.setenv(assets.ASSET_ENV, str(tmp_path / "assets"))
         assets.asset_dir.cache_clear()
