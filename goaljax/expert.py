@@ -273,10 +273,11 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
         restored = mngr.restore(st, args=ocp.args.Composite(
             carry=ocp.args.StandardRestore(abstract), host=ocp.args.JsonRestore()))
         carry, host_st = restored["carry"], restored["host"]
+        params_st = policy_params(carry)  # (seeds, ...) leaves
         for i, s_ in enumerate(seeds):
             if seed is not None and s_ != seed:
                 continue
-            p_ = policy_params(jax.tree.map(lambda x: x[i], carry))
+            p_ = jax.tree.map(lambda x: x[i], params_st)
             consider(f"checkpoint {st} seed {s_}",
                      rate_of(p_, select_episodes, 10_000 + i) if score else None,
                      st, i, p_, host_st)

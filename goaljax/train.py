@@ -143,7 +143,7 @@ def _ranks_in(kept: list, success: float, chunk: int, k: int) -> bool:
 
 
 def policy_params(base) -> dict:
-    """What an expert needs from one seed's DDPG carry, as host arrays."""
+    """What an expert needs from a DDPG carry (one seed's, or seed-batched), as host arrays."""
     import jax
     import numpy as np
 
@@ -160,13 +160,14 @@ def snapshot_if_best(d: str, carry, seeds, success, chunk: int, env_steps: int, 
 
     have = snapshots(d)
     base = carry.base if hasattr(carry, "base") else carry  # GoAL wraps the DDPG carry
+    params = policy_params(base)  # (seeds, ...) leaves; not the replay buffer
     for i, s in enumerate(seeds):
         v = float(success[i])
         if _ranks_in(have.get(s, []), v, chunk, k):
             info = {"seed": s, "chunk": chunk, "env_steps": env_steps, "eval_success": v,
                     "eval_episodes": eval_episodes, "wall_s": round(wall, 3)}
             save(os.path.join(d, BEST, snapshot_name(s, chunk)),
-                 policy_params(jax.tree.map(lambda x: x[i], base)), info)
+                 jax.tree.map(lambda x: x[i], params), info)
 
 
 def prune_snapshots(d: str, k: int, after_chunk: int | None = None) -> None:
