@@ -15,8 +15,8 @@ ASSET_ENV = "GOALJAX_ASSETS"  # a copy of gymnasium-robotics' envs/assets (a mac
 
 @functools.lru_cache(maxsize=None)
 def asset_dir() -> str:
-    if os.environ.get(ASSET_ENV):
-        d = os.environ[ASSET_ENV]
+    d = os.environ.get(ASSET_ENV)
+    if d:
         if not os.path.isdir(os.path.join(d, "hand")) or not os.path.isdir(os.path.join(d, "fetch")):
             raise FileNotFoundError(f"{ASSET_ENV}={d}: not a copy of gymnasium-robotics' envs/assets "
                                     "(needs its fetch/ and hand/ folders)")

@@ -33,6 +33,7 @@ import numpy as np
 EXPERT_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "experts")
 MANIFEST = "manifest.json"
 PARAMS = "params"
+SAVING = (".tmp", ".old")  # suffixes of save()'s in-between folders (left behind if a save is killed)
 SCRIPTED = "scripted"
 SCRIPTED_TASKS = ("point2d", "fetch_reach", "fetch_push", "fetch_pick_place", "fetch_slide")
 
@@ -265,9 +266,11 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
         if best is None or (v is not None and v > best[0]):
             best = (v if v is not None else -1.0, st, i, p_, host_st)
 
-    snaps = ([(s_, c) for s_, have in sorted(snapshots(run_dir).items()) if s_ in seeds
-              and (seed is None or s_ == seed) for _, c in sorted(have, key=lambda t: t[1])]
-             if step == "best" else [])
+    snaps = []  # (seed, chunk) of the best/ snapshots to score, with --step best only
+    if step == "best":
+        for s_, have in sorted(snapshots(run_dir).items()):
+            if s_ in seeds and seed in (None, s_):
+                snaps += [(s_, c) for _, c in sorted(have, key=lambda t: t[1])]
     score = seed is None or len(candidates) + len(snaps) > 1
     for st in candidates:  # each checkpoint's seeds on the same selection goals
         restored = mngr.restore(st, args=ocp.args.Composite(
@@ -346,7 +349,7 @@ def save(out: str, params, manifest: dict) -> None:
     import orbax.checkpoint as ocp
 
     out = os.path.abspath(out)
-    tmp = out + ".tmp"
+    tmp = out + SAVING[0]
     shutil.rmtree(tmp, ignore_errors=True)
     os.makedirs(tmp)
     with ocp.StandardCheckpointer() as ck:
@@ -355,7 +358,7 @@ def save(out: str, params, manifest: dict) -> None:
     with open(os.path.join(tmp, MANIFEST), "w") as f:
         json.dump(manifest, f, indent=2)
     if os.path.exists(out):
-        old = out + ".old"
+        old = out + SAVING[1]
         shutil.rmtree(old, ignore_errors=True)
         os.replace(out, old)
         os.replace(tmp, out)

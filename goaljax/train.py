@@ -125,13 +125,13 @@ def snapshot_name(seed: int, chunk: int) -> str:
 
 def snapshots(d: str) -> dict:
     """seed -> [(eval success, chunk)] of the snapshots in run dir ``d``."""
-    from goaljax.expert import MANIFEST
+    from goaljax.expert import MANIFEST, SAVING
 
     out: dict = {}
     root = os.path.join(d, BEST)
     for n in sorted(os.listdir(root)) if os.path.isdir(root) else []:
         path = os.path.join(root, n, MANIFEST)
-        if not n.endswith((".tmp", ".old")) and os.path.isfile(path):  # not a save killed midway
+        if not n.endswith(SAVING) and os.path.isfile(path):  # not a save killed midway
             info = json.load(open(path))
             out.setdefault(int(info["seed"]), []).append((float(info["eval_success"]), int(info["chunk"])))
     return out
@@ -175,11 +175,13 @@ def prune_snapshots(d: str, k: int, after_chunk: int | None = None) -> None:
     (and any leftover of a save that was killed)."""
     import shutil
 
+    from goaljax.expert import SAVING
+
     root = os.path.join(d, BEST)
     if not os.path.isdir(root):
         return
     for n in os.listdir(root):
-        if n.endswith((".tmp", ".old")):
+        if n.endswith(SAVING):
             shutil.rmtree(os.path.join(root, n), ignore_errors=True)
     for s, have in snapshots(d).items():
         keep = sorted((v for v in have if after_chunk is None or v[1] <= after_chunk), reverse=True)[:k]
