@@ -38,6 +38,20 @@ def timeit(f, *args, repeats=3):
     return best
 
 
+def compiled_trainer(cfg, build):
+    """The env, trainer, a carry after 3 iterations (some data in the buffer; for GoAL a
+    few demos in Ω), the compiled iteration and its compile time in seconds."""
+    env = make(cfg.env.task)
+    tr = build(cfg, env)
+    c = jax.jit(tr.init)(jax.random.PRNGKey(0))
+    t = time.perf_counter()
+    compiled = jax.jit(tr.iteration).lower(c).compile()
+    compile_s = time.perf_counter() - t
+    for _ in range(3):
+        c, _ = compiled(c)
+    return env, tr, c, compiled, compile_s
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default="fetch_push")
@@ -55,15 +69,7 @@ def main(argv=None):
     cfg = Config(EnvConfig(task=a.task, num_envs=a.num_envs),
                  DDPGConfig(batch_size=a.batch_size, n_batches=a.n_batches, buffer_episodes=2000),
                  RunConfig(eval_every=5))
-    env = make(a.task)
-    tr = make_trainer(cfg, env)
-    c = jax.jit(tr.init)(jax.random.PRNGKey(0))
-    it = jax.jit(tr.iteration)
-    t = time.perf_counter()
-    compiled = it.lower(c).compile()
-    compile_s = time.perf_counter() - t
-    for _ in range(3):  # fill the buffer a little
-        c, _ = compiled(c)
+    env, tr, c, compiled, compile_s = compiled_trainer(cfg, make_trainer)
     t_iter = timeit(lambda c: compiled(c)[0], c)
     t_collect = timeit(jax.jit(lambda c: tr.collect(c, c.key)), c)
     t_update = timeit(jax.jit(lambda c: tr.update(c, c.key)[0]), c)
@@ -107,15 +113,7 @@ def goal_stages(a):
                  RunConfig(algo="goal", eval_every=5),
                  GoalConfig(confidence=a.confidence, num_dropout_masks=a.num_dropout_masks,
                             query_candidates=a.query_candidates, score_steps=a.score_steps))
-    env = make(a.task)
-    tr = build_trainer(cfg, env)
-    c = jax.jit(tr.init)(jax.random.PRNGKey(0))
-    it = jax.jit(tr.iteration)
-    t = time.perf_counter()
-    compiled = it.lower(c).compile()
-    compile_s = time.perf_counter() - t
-    for _ in range(3):  # a few demos in Ω, a little data in the buffer
-        c, _ = compiled(c)
+    env, tr, c, compiled, compile_s = compiled_trainer(cfg, build_trainer)
     eps, s_T = jax.jit(lambda c: tr.base.collect_states(c.base, c.base.key))(c)
     k = jax.random.PRNGKey(3)
     stages = {
