@@ -215,8 +215,9 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
     ``select_episodes`` goals, unless given); measure it on ``episodes`` *other* fresh
     goals; save it to ``out`` as an expert, unless an expert already there measured
     better (``force`` overrides). ``step="best"`` scores every kept checkpoint and every
-    policy snapshot of the run's best evaluations (``best/``) on the same selection goals.
-    Returns the manifest."""
+    policy snapshot of the run's best evaluations (``best/``) on the same selection goals,
+    and per seed two weight averages (``average_params``): of its kept checkpoints, and of
+    all its candidates. Returns the manifest."""
     import orbax.checkpoint as ocp
 
     from goaljax.config import Config, with_defaults
@@ -259,10 +260,12 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
     mk = lambda p: Expert(task, p, d.hidden, d.layers, env.action_size, d.clip_obs, d.norm_clip, {}, out)
     rate_of = scorer(env, mk(None))  # one compile for every candidate
     best, scores = None, {}
+    pool: dict = {}  # seed index -> {chunk: (params, host)}, the distinct policies scored (for averages)
 
     def consider(label, v, st, i, p_, host_st):
         nonlocal best
         scores[label] = v
+        pool.setdefault(i, {}).setdefault(int(host_st["chunk"]), (p_, host_st))
         if best is None or (v is not None and v > best[0]):
             best = (v if v is not None else -1.0, st, i, p_, host_st)
 
@@ -272,6 +275,7 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
             if s_ in seeds and seed in (None, s_):
                 snaps += [(s_, c) for _, c in sorted(have, key=lambda t: t[1])]
     score = seed is None or len(candidates) + len(snaps) > 1
+    ckpt_hosts: dict = {}  # seed index -> hosts of the checkpoints scored
     for st in candidates:  # each checkpoint's seeds on the same selection goals
         restored = mngr.restore(st, args=ocp.args.Composite(
             carry=ocp.args.StandardRestore(abstract), host=ocp.args.JsonRestore()))
@@ -281,6 +285,7 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
             if seed is not None and s_ != seed:
                 continue
             p_ = jax.tree.map(lambda x: x[i], params_st)
+            ckpt_hosts.setdefault(i, []).append(host_st)
             consider(f"checkpoint {st} seed {s_}",
                      rate_of(p_, select_episodes, 10_000 + i) if score else None,
                      st, i, p_, host_st)
@@ -294,6 +299,20 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
         consider(f"snapshot {c} seed {s_} (eval {info['eval_success']:.2f})",
                  rate_of(p_, select_episodes, 10_000 + i), f"best/{snapshot_name(s_, c)}",
                  i, p_, {"chunk": c, "wall_s": info["wall_s"]})
+    if step == "best":  # weight averages of each seed's policies, scored like any candidate
+        for i in sorted(pool):
+            last = sorted(int(h["chunk"]) for h in ckpt_hosts.get(i, []))
+            groups = [("checkpoints", last), ("all candidates", sorted(pool[i]))]
+            done = set()
+            for what, chunks in groups:
+                if len(chunks) < 2 or tuple(chunks) in done:
+                    continue
+                done.add(tuple(chunks))
+                p_ = average_params([pool[i][c][0] for c in chunks])
+                host_st = pool[i][chunks[-1]][1]  # steps and wall time of the newest member
+                consider(f"average of {what} (chunks {', '.join(map(str, chunks))}) seed {seeds[i]}",
+                         rate_of(p_, select_episodes, 10_000 + i),
+                         f"average of chunks {', '.join(map(str, chunks))}", i, p_, host_st)
     if any(v is not None for v in scores.values()):
         print(f"selection on {select_episodes} goals: " +
               ", ".join(f"{k}: {v:.3f}" for k, v in scores.items()), file=sys.stderr)
@@ -306,7 +325,8 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
         "algo": cfg.run.algo,
         "trained_env_steps": int(host["chunk"]) * cfg.run.eval_every * per_iter,
         "seed": seeds[idx],
-        "checkpoint": step if isinstance(step, str) else int(step),  # a number, or best/s<seed>-c<chunk>
+        # a number, best/s<seed>-c<chunk>, or "average of chunks a, b, ..." (average_params)
+        "checkpoint": step if isinstance(step, str) else int(step),
         "train_wall_s": round(float(host["wall_s"]), 1),
         "train_wall_note": f"wall time of the whole run ({len(seeds)} seed(s) in one program)",
         "physics": env.physics,
@@ -332,6 +352,15 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
             return {**man, "kept_previous": prev}
     save(out, params, man)
     return man
+
+
+def average_params(trees: list) -> dict:
+    """The elementwise mean of policies' parameter trees (actor weights and normalizer
+    statistics): a weight average of one run's policies (stochastic weight averaging, as
+    Nikishin et al. 2018 do for RL), a candidate that ``export --step best`` scores beside
+    the policies it averages; members of one run share their initialization and path."""
+    return jax.tree.map(lambda *xs: np.mean(np.stack([np.asarray(x, np.float64) for x in xs]), 0)
+                        .astype(np.asarray(xs[0]).dtype), *trees)
 
 
 def read_params(path: str) -> dict:
@@ -387,7 +416,7 @@ def main(argv=None) -> int:
     px.add_argument("--select_episodes", type=int, default=1000, help="goals each candidate is scored on")
     px.add_argument("--command", default=None, help="the command that trained it (for the manifest)")
     px.add_argument("--step", default=None, help="checkpoint to export: a number, or best (each kept checkpoint "
-                                                  "and best/ snapshot scored on the selection goals); "
+                                                  "and best/ snapshot, and their weight averages, scored on the selection goals); "
                                                   "default: the last")
     px.add_argument("--force", action="store_true", help="replace an existing expert that measured better")
     a = p.parse_args(argv)

@@ -1,5 +1,6 @@
 """Frozen experts: loading, the pure policy, errors, the noisy demonstrator."""
 
+import dataclasses
 import json
 import os
 import shutil
@@ -156,10 +157,10 @@ def test_export_from_a_run_and_never_replace_a_better_expert(tmp_path, capsys):
     run = str(tmp_path / "run")
     assert train.main(["--task", "point2d", "--algo", "her", "--num_envs", "8", "--eval_every", "2",
                        "--eval_episodes", "16", "--buffer_episodes", "200", "--n_batches", "4", "--hidden", "32",
-                       "--num_seeds", "2", "--total_env_steps", "800", "--logdir", run]) == 0
+                       "--num_seeds", "2", "--total_env_steps", "1600", "--logdir", run]) == 0
     out = str(tmp_path / "exp")
-    man = ex.export(run, out, episodes=50, select_episodes=50)
-    assert man["task"] == "point2d" and man["seed"] in (0, 1) and man["trained_env_steps"] == 800
+    man = ex.export(run, out, episodes=50, select_episodes=50)  # the last checkpoint (chunk 2)
+    assert man["task"] == "point2d" and man["seed"] in (0, 1) and man["trained_env_steps"] == 1600
     e = ex.load("point2d", out)
     assert e.hidden == 32 and e.manifest["success"]["episodes"] == 50
     # export's scorer (compiled once, parameters as an argument) gives success_rate's number
@@ -178,8 +179,32 @@ def test_export_from_a_run_and_never_replace_a_better_expert(tmp_path, capsys):
     with pytest.raises(ex.ExpertError, match="no checkpoint 99"):
         ex.export(run, out, step=99)
     m = ex.export(run, str(tmp_path / "best"), episodes=50, select_episodes=50, step="best")
-    sel = m["seed_selection"]["success"]  # 1 checkpoint × 2 seeds, and each seed's snapshot of chunk 1
-    assert len(sel) == 4 and m["checkpoint"] == 1  # a tie keeps the checkpoint, scored first
-    for s in (0, 1):  # the snapshot holds the same policy as the checkpoint: same score on the same goals
-        snap = [v for k, v in sel.items() if k.startswith(f"snapshot 1 seed {s} ")]
-        assert snap == [sel[f"checkpoint 1 seed {s}"]]
+    # per seed: checkpoints 1 and 2, snapshots of chunks 1 and 2, and one weight average (the
+    # average of all candidates is the same chunks {1, 2} as that of the checkpoints: not scored twice)
+    sel = m["seed_selection"]["success"]
+    assert len(sel) == 10, sel
+    for s in (0, 1):
+        for c in (1, 2):  # a snapshot holds the same policy as the checkpoint of its chunk: same score
+            snap = [v for k, v in sel.items() if k.startswith(f"snapshot {c} seed {s} ")]
+            assert snap == [sel[f"checkpoint {c} seed {s}"]]
+    first_best = next(k for k, v in sel.items() if v == max(sel.values()))  # ties keep the first scored
+    assert first_best.endswith(f"seed {m['seed']}")
+    if first_best.startswith("checkpoint"):
+        assert m["checkpoint"] == int(first_best.split()[1])
+    else:
+        assert first_best.startswith("average of checkpoints") and m["checkpoint"] == "average of chunks 1, 2"
+
+    # the average is the elementwise mean of the two checkpoints' policies (a NumPy reference)
+    def exported(c):
+        ex.export(run, str(tmp_path / f"c{c}"), episodes=50, select_episodes=50, step=c, seed=0)
+        return ex.load("point2d", str(tmp_path / f"c{c}"))
+
+    e1, e2 = exported(1), exported(2)
+    assert not all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(e1.params), jax.tree.leaves(e2.params)))
+    mean = jax.tree.map(lambda a, b: ((np.asarray(a, np.float64) + np.asarray(b, np.float64)) / 2)
+                        .astype(np.float32), e1.params, e2.params)
+    got = ex.average_params([e1.params, e2.params])
+    jax.tree.map(lambda a, b: np.testing.assert_array_equal(a, b), got, mean)
+    avg = dataclasses.replace(e1, params=mean)
+    assert sel["average of checkpoints (chunks 1, 2) seed 0"] == ex.success_rate(make("point2d"), avg, 50,
+                                                                                   seed=10_000)
