@@ -12,7 +12,8 @@ SECTIONS = (("env", EnvConfig), ("ddpg", DDPGConfig), ("run", RunConfig), ("goal
 
 
 def build_parser(prog: str = "python -m goaljax.train") -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=prog, formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    # no abbreviations: which flags were given (parse) must be read off argv exactly
+    p = argparse.ArgumentParser(prog=prog, formatter_class=argparse.ArgumentDefaultsHelpFormatter, allow_abbrev=False,
                                 description="Train GoAL, DDPG+HER, DDPG or DDPG+Demo on a goaljax task.")
     for section, cls in SECTIONS:
         g = p.add_argument_group(section)

@@ -36,6 +36,30 @@ class RunError(RuntimeError):
 
 
 # ----- argument handling, all before anything is compiled --------------------------------
+# What a resume may change (when to stop, what to keep); --time_limit is per sitting.
+RESUMABLE = ("total_env_steps", "stop_success", "stop_evals", "keep_best", "keep_checkpoints")
+
+
+def check_resume_flags(d: str, cfg: Config, saved: Config, given: set) -> None:
+    """A flag given with --resume that would change the run's recorded settings is an
+    error, not silently dropped; one that repeats them (a rerun script's) is fine."""
+    from goaljax.cli import SECTIONS
+
+    for k in sorted(given):
+        name = k[3:] if k.startswith("no-") else k  # --no-FLAG of a boolean
+        if name in RESUMABLE + ("resume", "time_limit"):
+            continue
+        if name == "logdir":
+            if os.path.abspath(cfg.run.logdir) != os.path.abspath(d):
+                raise ConfigError(f"--resume {d} writes to {d}; drop --logdir {cfg.run.logdir}")
+            continue
+        for section, _ in SECTIONS:
+            new, old = (getattr(getattr(c, section), name, None) for c in (cfg, saved))
+            if hasattr(getattr(cfg, section), name) and new != old:
+                raise ConfigError(f"--resume {d}: --{name} {new} differs from the run's {old} ({CONFIG}); a "
+                                  f"resume may change only --{', --'.join(RESUMABLE)} and --time_limit")
+
+
 def resolve(argv=None) -> Config:
     from goaljax.cli import parse
 
@@ -52,8 +76,9 @@ def resolve(argv=None) -> Config:
             raise ConfigError(f"--resume {d}: {CONFIG} is unreadable or corrupt ({type(e).__name__})")
         if latest_checkpoint(d) is None:
             raise ConfigError(f"--resume {d}: no checkpoint in {os.path.join(d, CKPT)}")
+        check_resume_flags(d, cfg, saved, given)
         run = dataclasses.replace(saved.run, resume=d, logdir=d, time_limit=r.time_limit)  # per sitting
-        for k in ("total_env_steps", "stop_success", "stop_evals"):  # when to stop: a resume may change it
+        for k in RESUMABLE:
             if k in given:
                 run = dataclasses.replace(run, **{k: getattr(r, k)})
         cfg = dataclasses.replace(saved, run=run)

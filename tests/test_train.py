@@ -255,6 +255,18 @@ def test_corrupt_checkpoint_and_existing_logdir(tmp_path, capsys):
     code, err = run_cli(SMALL + ["--total_env_steps", "800", "--logdir", d], capsys)
     assert code == 2 and "already holds a run; pass --resume" in err
     assert open(os.path.join(d, "metrics.jsonl")).read() == metrics  # not overwritten
+    # a resume takes the run's settings: repeating them is fine (nothing left to do), changing one is an error
+    code, err = run_cli(["--resume", d] + SMALL + ["--total_env_steps", "800", "--keep_best", "1"], capsys)
+    assert code == 0 and "already at 800 env steps/seed" in err
+    for flag, msg in ((["--batch_size", "64"], "--batch_size 64 differs from the run's 256 (config.json)"),
+                      (["--no-pgs"], "--pgs False differs from the run's True"),
+                      (["--logdir", str(tmp_path / "other")], "drop --logdir")):
+        code, err = run_cli(["--resume", d] + flag, capsys)
+        assert code == 2 and msg in err and len(err.strip().splitlines()) == 1, err
+    with pytest.raises(SystemExit):  # no abbreviations (which flags were given is read off argv exactly)
+        train.main(["--resume", d, "--total", "1600"])
+    assert "unrecognized arguments: --total" in capsys.readouterr().err
+    assert open(os.path.join(d, "metrics.jsonl")).read() == metrics
     ck = os.path.join(d, "checkpoints", "1")
     for root, _, files in os.walk(ck):
         for f in files:
