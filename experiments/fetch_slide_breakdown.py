@@ -52,9 +52,10 @@ def main(argv=None) -> int:
     lateral = np.linalg.norm(travel - along[:, None] * u, axis=-1)
     near = (np.linalg.norm(path - g[None], axis=-1) < 0.05).any(0)
     fail = ~ok
+    short, past = fail & (along <= d0), fail & (along > d0)
     print(f"fetch_slide expert ({a.expert or 'shipped'}), {a.episodes} fresh goals (seed {a.seed}), physics "
-          f"{env.physics}: success {ok.mean():.3f}; failures {fail.sum()}: stopped short {(fail & (along <= d0)).sum()}, "
-          f"slid past {(fail & (along > d0)).sum()}, passed within 5 cm first {(fail & near).sum()}\n")
+          f"{env.physics}: success {ok.mean():.3f}; failures {fail.sum()}: stopped short {short.sum()}, "
+          f"slid past {past.sum()}, passed within 5 cm first {(fail & near).sum()}\n")
     print("| puck-goal distance at reset (m) | goals | success | failures: short / past | "
           "median miss along / off the line (cm) |")
     print("|---|---|---|---|---|")
@@ -66,7 +67,7 @@ def main(argv=None) -> int:
         miss = (f"{100 * np.median(np.abs(along[f] - d0[f])):.1f} / {100 * np.median(lateral[f]):.1f}"
                 if f.any() else "–")
         print(f"| {lo:.1f}–{min(hi, d0.max()):.2f} | {m.sum()} | {ok[m].mean():.3f} | "
-              f"{(f & (along <= d0)).sum()} / {(f & (along > d0)).sum()} | {miss} |")
+              f"{(m & short).sum()} / {(m & past).sum()} | {miss} |")
     return 0
 
 

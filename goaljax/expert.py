@@ -275,7 +275,7 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
             if s_ in seeds and seed in (None, s_):
                 snaps += [(s_, c) for _, c in sorted(have, key=lambda t: t[1])]
     score = seed is None or len(candidates) + len(snaps) > 1
-    ckpt_hosts: dict = {}  # seed index -> hosts of the checkpoints scored
+    ckpt_chunks: dict = {}  # seed index -> chunks of the checkpoints scored
     for st in candidates:  # each checkpoint's seeds on the same selection goals
         restored = mngr.restore(st, args=ocp.args.Composite(
             carry=ocp.args.StandardRestore(abstract), host=ocp.args.JsonRestore()))
@@ -285,7 +285,7 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
             if seed is not None and s_ != seed:
                 continue
             p_ = jax.tree.map(lambda x: x[i], params_st)
-            ckpt_hosts.setdefault(i, []).append(host_st)
+            ckpt_chunks.setdefault(i, []).append(int(host_st["chunk"]))
             consider(f"checkpoint {st} seed {s_}",
                      rate_of(p_, select_episodes, 10_000 + i) if score else None,
                      st, i, p_, host_st)
@@ -301,8 +301,7 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
                  i, p_, {"chunk": c, "wall_s": info["wall_s"]})
     if step == "best":  # weight averages of each seed's policies, scored like any candidate
         for i in sorted(pool):
-            last = sorted(int(h["chunk"]) for h in ckpt_hosts.get(i, []))
-            groups = [("checkpoints", last), ("all candidates", sorted(pool[i]))]
+            groups = (("checkpoints", sorted(ckpt_chunks.get(i, []))), ("all candidates", sorted(pool[i])))
             done = set()
             for what, chunks in groups:
                 if len(chunks) < 2 or tuple(chunks) in done:
@@ -310,9 +309,9 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
                 done.add(tuple(chunks))
                 p_ = average_params([pool[i][c][0] for c in chunks])
                 host_st = pool[i][chunks[-1]][1]  # steps and wall time of the newest member
-                consider(f"average of {what} (chunks {', '.join(map(str, chunks))}) seed {seeds[i]}",
-                         rate_of(p_, select_episodes, 10_000 + i),
-                         f"average of chunks {', '.join(map(str, chunks))}", i, p_, host_st)
+                listed = ", ".join(map(str, chunks))
+                consider(f"average of {what} (chunks {listed}) seed {seeds[i]}",
+                         rate_of(p_, select_episodes, 10_000 + i), f"average of chunks {listed}", i, p_, host_st)
     if any(v is not None for v in scores.values()):
         print(f"selection on {select_episodes} goals: " +
               ", ".join(f"{k}: {v:.3f}" for k, v in scores.items()), file=sys.stderr)

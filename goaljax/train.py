@@ -54,9 +54,10 @@ def check_resume_flags(d: str, cfg: Config, saved: Config, given: set) -> None:
                 raise ConfigError(f"--resume {d} writes to {d}; drop --logdir {cfg.run.logdir}")
             continue
         for section, _ in SECTIONS:
-            new, old = (getattr(getattr(c, section), name, None) for c in (cfg, saved))
-            if hasattr(getattr(cfg, section), name) and new != old:
-                raise ConfigError(f"--resume {d}: --{name} {new} differs from the run's {old} ({CONFIG}); a "
+            part, old = getattr(cfg, section), getattr(saved, section)
+            if hasattr(part, name) and getattr(part, name) != getattr(old, name):
+                raise ConfigError(f"--resume {d}: --{name} {getattr(part, name)} differs from the run's "
+                                  f"{getattr(old, name)} ({CONFIG}); a "
                                   f"resume may change only --{', --'.join(RESUMABLE)} and --time_limit")
 
 
