@@ -1,13 +1,18 @@
-"""Scripted controllers (Fetch, point2d): pure JAX policies ``(obs, goal) -> action`` on one example.
+"""Scripted controllers (Fetch, point2d, hand_reach): pure JAX policies ``(obs, goal) -> action`` on one example.
 
 They read the phase of the task from the observation alone (no memory), so they can
 replay any episode from its initial state inside the graph: test oracles, and a
 fallback demonstrator (``--expert scripted``). Observation layout: fetch.py ``_obs``.
+hand_reach's is a fitted feed-forward map plus fingertip feedback (``hand_reach``).
 """
 
 from __future__ import annotations
 
+import functools
+import os
+
 import jax.numpy as jnp
+import numpy as np
 
 STEP = 0.05  # metres of mocap motion per unit action (fetch_env.py:92)
 
@@ -82,7 +87,32 @@ def point2d(obs, goal, step=0.05):
     return jnp.clip((goal - obs) / step, -1.0, 1.0)
 
 
-CONTROLLERS = {"point2d": point2d, "fetch_reach": reach, "fetch_push": push, "fetch_pick_place": pick_place, "fetch_slide": slide}
+HAND_REACH_DEMO = os.path.join(os.path.dirname(__file__), "hand_reach_demo.npz")
+
+
+@functools.lru_cache(maxsize=None)
+def _hand_reach_model(path: str = HAND_REACH_DEMO) -> dict:
+    with np.load(path) as z:
+        return {k: z[k].astype(np.float32) for k in ("c", "B", "ref", "c_init", "initial_goal", "ctrl_lo", "ctrl_hi")}
+
+
+def hand_reach(obs, goal):
+    """Constant actuator targets fitted per goal family (experiments/hand_reach_demo.py:
+    the simulated best held ctrl, linear in the thumb goal's offset from the family's
+    mean). The family is read off the goal: the finger whose target left its initial
+    position (none: all back to initial). Open loop: ``obs`` is not read (fingertip
+    feedback through the family's mean Jacobian made it worse: README)."""
+    del obs
+    M = {k: jnp.asarray(v) for k, v in _hand_reach_model().items()}  # numpy cached, not traced values
+    G, init = goal.reshape(5, 3), M["initial_goal"].reshape(5, 3)
+    moved = jnp.linalg.norm(G[:4] - init[:4], axis=-1)
+    f = jnp.argmax(moved)
+    ctrl = jnp.where(moved.max() < 1e-4, M["c_init"], M["c"][f] + M["B"][f] @ (G[4] - M["ref"][f]))
+    lo, hi = M["ctrl_lo"], M["ctrl_hi"]
+    return jnp.clip((2 * ctrl - hi - lo) / (hi - lo), -1.0, 1.0)  # inverse of hand.py's centre + a·half-range
+
+
+CONTROLLERS = {"point2d": point2d, "fetch_reach": reach, "fetch_push": push, "fetch_pick_place": pick_place, "fetch_slide": slide, "hand_reach": hand_reach}
 
 
 def controller(task: str):

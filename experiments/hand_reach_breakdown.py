@@ -1,11 +1,11 @@
-"""Where the shipped hand_reach expert fails: success and fingertip errors per goal type.
+"""Where a hand_reach demonstrator fails: success and fingertip errors per goal type.
 
 HandReach goals (reach.py) ask the thumb and one random finger (ff, mf, rf, lf) to meet
 above the palm, or (p = 0.1) all fingertips to return to their initial positions. This
 rolls the shipped expert out deterministically on fresh goals and splits the result by
 the finger the goal pairs with the thumb (the initial-pose goals counted apart).
 
-    python -m experiments.hand_reach_breakdown [--episodes 1000] [--seed 123]
+    python -m experiments.hand_reach_breakdown [--episodes 1000] [--seed 123] [--expert shipped|scripted|PATH]
 """
 
 from __future__ import annotations
@@ -24,9 +24,10 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--episodes", type=int, default=1000)
     p.add_argument("--seed", type=int, default=123)
+    p.add_argument("--expert", default="shipped", help="shipped (default), scripted, or a PATH")
     a = p.parse_args(argv)
     env = make("hand_reach")
-    pol = ex.load("hand_reach", env=env)
+    pol = ex.resolve("hand_reach", a.expert, env=env)
 
     run = jax.jit(lambda key: ex.final_states(env, pol, key, a.episodes))
     s = run(jax.random.PRNGKey(a.seed))
@@ -35,7 +36,7 @@ def main(argv=None) -> int:
     finger = goal_types(env, g)  # -1: all back to initial, else the finger the thumb meets
     err = np.linalg.norm(G - A, axis=-1) * 100  # cm per fingertip
     d = np.linalg.norm(g - ag, axis=-1) * 100
-    print(f"hand_reach shipped expert, {a.episodes} fresh goals (seed {a.seed}), physics {env.physics}: "
+    print(f"hand_reach {a.expert} expert, {a.episodes} fresh goals (seed {a.seed}), physics {env.physics}: "
           f"success {ok.mean():.3f}; goal distance percentiles 50/75/90 %: "
           f"{np.percentile(d, 50):.2f} / {np.percentile(d, 75):.2f} / {np.percentile(d, 90):.2f} cm\n")
     print("| goal | episodes | success | median fingertip error ff / mf / rf / lf / th (cm) |\n|---|---|---|---|")

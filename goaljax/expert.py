@@ -35,7 +35,7 @@ MANIFEST = "manifest.json"
 PARAMS = "params"
 SAVING = (".tmp", ".old")  # suffixes of save()'s in-between folders (left behind if a save is killed)
 SCRIPTED = "scripted"
-SCRIPTED_TASKS = ("point2d", "fetch_reach", "fetch_push", "fetch_pick_place", "fetch_slide")
+SCRIPTED_TASKS = ("point2d", "fetch_reach", "fetch_push", "fetch_pick_place", "fetch_slide", "hand_reach")
 
 
 class ExpertError(ValueError):

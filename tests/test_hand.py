@@ -294,3 +294,62 @@ def test_hand_manipulate_breakdown_halves():
     r = halves(env, ach, np.tile(goal, (4, 1)))
     assert (r["pos_ok"], r["rot_ok"], r["both"], r["dropped"]) == (0.5, 0.75, 0.25, 0.25)
     assert abs(r["d_rot"] - 0.0) < 1e-6  # median of 0, 0, 0.2, 0
+
+
+@pytest.mark.timeout(300)
+def test_hand_reach_scripted_matches_numpy_and_solves_ring_goals(reach):
+    """The scripted demonstrator's action equals a NumPy evaluation of its fitted model
+    (family read off the goal, c + B·(thumb goal − ref), ctrl → action), and held for an
+    episode it meets goals of every family, thumb–ring included (the trained expert meets
+    none of those: experiments/results/hand_reach_breakdown.md)."""
+    from experiments.hand_reach_reachability import goal_types
+    from goaljax.envs.scripted import HAND_REACH_DEMO, controller
+
+    pol = controller("hand_reach")
+    s = jax.vmap(reach.reset)(jax.random.split(jax.random.PRNGKey(4), 64))
+    act = np.asarray(jax.jit(jax.vmap(pol))(s.obs, s.desired_goal))
+    g = np.asarray(s.desired_goal, np.float64)
+    kind = goal_types(reach, g)
+    M = np.load(HAND_REACH_DEMO)
+    ref = np.empty((64, 20))
+    for i, (goal, f) in enumerate(zip(g, kind)):
+        ctrl = M["c_init"] if f < 0 else M["c"][f] + M["B"][f] @ (goal.reshape(5, 3)[4] - M["ref"][f])
+        ref[i] = np.clip((ctrl - (M["ctrl_hi"] + M["ctrl_lo"]) / 2) / ((M["ctrl_hi"] - M["ctrl_lo"]) / 2), -1, 1)
+    np.testing.assert_allclose(act, ref, atol=1e-5)
+    assert set(kind.tolist()) == {-1, 0, 1, 2, 3}
+
+    def step(s, _):
+        return jax.vmap(reach.step)(s, jax.vmap(pol)(s.obs, s.desired_goal)), None
+
+    s, _ = jax.jit(lambda s: jax.lax.scan(step, s, None, reach.episode_length))(s)
+    ok = np.asarray(s.success) > 0
+    assert ok.mean() >= 0.4, ok.mean()
+    assert ok[kind == 2].any() and ok[kind == -1].all(), (kind, ok)
+
+
+@pytest.mark.timeout(120)
+def test_hand_reach_demo_fit_and_hold(reach):
+    """fit recovers an exactly linear ctrl(thumb goal) per family and skips far-off samples;
+    Hold of the fitted all-back-to-initial ctrl leaves the fingertips within 1 mm of home."""
+    from experiments.hand_reach_demo import Hold, fit
+    from goaljax.envs.scripted import HAND_REACH_DEMO
+
+    rng = np.random.default_rng(0)
+    c0, B0 = rng.normal(size=(4, 20)), rng.normal(size=(4, 20, 3))
+    rows = {"finger": [-1], "goal": [np.asarray(reach.initial_goal)], "ctrl": [np.zeros(20)], "dist": [0.0]}
+    for f in range(4):
+        for k in range(8):
+            goal = np.asarray(reach.initial_goal) + rng.normal(scale=0.005, size=15)
+            off = goal.reshape(5, 3)[4]
+            far = k == 7  # unreachable: must not enter the fit
+            rows["finger"].append(f), rows["goal"].append(goal), rows["dist"].append(0.05 if far else 0.005)
+            rows["ctrl"].append(np.full(20, 99.0) if far else c0[f] + B0[f] @ off)
+    s = {k: np.asarray(v) for k, v in rows.items()}
+    m = fit(reach, s)
+    for f in range(4):
+        np.testing.assert_allclose(m["c"][f] - m["B"][f] @ m["ref"][f], c0[f], atol=1e-8)
+        np.testing.assert_allclose(m["B"][f], B0[f], atol=1e-8)
+    with pytest.raises(ValueError, match="family rf: 0 samples"):
+        fit(reach, {**s, "finger": np.where(s["finger"] == 2, 0, s["finger"])})
+    _, tips = Hold(reach)(np.load(HAND_REACH_DEMO)["c_init"])
+    assert np.linalg.norm(tips - np.asarray(reach.initial_goal)) < 1e-3

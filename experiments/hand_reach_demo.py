@@ -1,0 +1,145 @@
+"""Fit the scripted hand_reach demonstrator: constant actuator targets per goal, contacts included.
+
+A HandReach goal is one of five families: all fingertips back to their initial positions,
+or the thumb and one finger (ff, mf, rf, lf) meeting at a point above the palm that
+jitters by N(0, 0.005²) per axis (reach.py:99-126). For sampled goals of each family this
+finds the constant ctrl that, held for the whole 50-step episode from the reset state in
+MuJoCo C (contacts, gravity and the servos' finite gains included), brings the 5
+fingertips closest to the goal: start from the coupled-IK pose of
+``hand_reach_reachability`` (a few joint-space servo corrections, since the finger servos'
+gain of 1 N·m/rad leaves a large steady-state error), then a least-squares search over the
+20 ctrls on the simulated outcome. Per family it fits ctrl ≈ c + B·(thumb goal − mean);
+the result is ``envs/hand_reach_demo.npz`` (model and samples), read by
+``envs.scripted.hand_reach``.
+
+    python -m experiments.hand_reach_demo [--goals_per_type 12] [--types 0,1,2,3] [--out F]
+
+Types: -1 all-back-to-initial, 0-3 thumb meets ff/mf/rf/lf. Runs over disjoint ``--types``
+can go in parallel (``--out`` each its own file); ``--fit A.npz B.npz ...`` joins them and
+writes the model.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import mujoco
+import numpy as np
+from scipy.optimize import least_squares
+
+from experiments.hand_reach_reachability import FINGERS, Kinematics, goal_types
+from goaljax.envs import make
+from goaljax.envs.hand import THUMB
+from goaljax.envs.physics.base import STATE_SPEC
+
+OUT = "envs/hand_reach_demo.npz"
+
+
+class Hold:
+    """The fingertips after an episode of constant ctrl from the reset state (MuJoCo C)."""
+
+    def __init__(self, env):
+        self.env, self.m = env, env.mj_model
+        self.d = mujoco.MjData(self.m)
+        self.lo, self.hi = self.m.actuator_ctrlrange.T.copy()
+        assert (self.m.actuator_trntype == mujoco.mjtTrn.mjTRN_JOINT).all(), "joint actuators only"
+        self.qa = self.m.jnt_qposadr[self.m.actuator_trnid[:, 0]]
+        self.sites = Kinematics(env).sites
+        self.steps = env.episode_length * env.n_substeps
+
+    def __call__(self, ctrl):
+        m, d = self.m, self.d
+        mujoco.mj_setState(m, d, self.env.reset_row, STATE_SPEC)
+        mujoco.mj_forward(m, d)
+        d.ctrl[:] = np.clip(ctrl, self.lo, self.hi)
+        mujoco.mj_step(m, d, nstep=self.steps)
+        mujoco.mj_forward(m, d)
+        return d.qpos.copy(), d.site_xpos[self.sites].reshape(-1).copy()
+
+
+def solve_ctrl(hold: Hold, kin: Kinematics, goal, q, servo_iters=3, max_nfev=30):
+    """(ctrl, tip distance) for one goal, from the IK pose ``q``."""
+    c, best = q[hold.qa].copy(), (np.inf, None)
+    for _ in range(servo_iters):  # joint-space servo correction: c += q* − q(steady)
+        qs, tips = hold(c)
+        e = np.linalg.norm(tips - goal)
+        if e < best[0]:
+            best = (e, c.copy())
+        c = c + (q[hold.qa] - qs[hold.qa])
+    x0 = np.clip(best[1], hold.lo + 1e-9, hold.hi - 1e-9)
+    sol = least_squares(lambda c: hold(c)[1] - goal, x0, bounds=(hold.lo, hold.hi), diff_step=1e-3, max_nfev=max_nfev)
+    return sol.x, float(np.linalg.norm(sol.fun))
+
+
+SAMPLES = ("finger", "goal", "ctrl", "dist")
+
+
+def fit(env, s: dict, max_dist: float = 0.012) -> dict:
+    """Per family f (0-3): ctrl ≈ c[f] + B[f]·(thumb goal − ref[f]) by least squares over its
+    samples within ``max_dist`` of their goal (the unreachable ones would bend the fit);
+    ``c_init``, the all-back-to-initial ctrl. Plus the constants the controller needs."""
+    m = env.mj_model
+    lo, hi = m.actuator_ctrlrange.T
+    c, B, ref = [], [], []
+    for f in range(4):
+        sel = (s["finger"] == f) & (s["dist"] < max_dist)
+        if sel.sum() < 5:
+            raise ValueError(f"family {FINGERS[f]}: {sel.sum()} samples within {max_dist} m; need 5 for a linear fit")
+        th = s["goal"][sel].reshape(-1, 5, 3)[:, THUMB]
+        r = th.mean(0)
+        X = np.concatenate([np.ones((sel.sum(), 1)), th - r], 1)
+        coef, *_ = np.linalg.lstsq(X, s["ctrl"][sel], rcond=None)
+        c.append(coef[0]), B.append(coef[1:].T), ref.append(r)
+    init = s["ctrl"][s["finger"] < 0]
+    if not len(init):
+        raise ValueError("no all-back-to-initial sample (run with --types=-1,...)")
+    return dict(c=np.array(c), B=np.array(B), ref=np.array(ref), c_init=init[0],
+                initial_goal=np.asarray(env.initial_goal), ctrl_lo=lo, ctrl_hi=hi)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--goals_per_type", type=int, default=12)
+    p.add_argument("--types", default="-1,0,1,2,3")
+    p.add_argument("--seed", type=int, default=11)
+    p.add_argument("--out", default=OUT)
+    p.add_argument("--fit", nargs="+", default=None, metavar="NPZ", help="join the samples of runs over disjoint --types and fit the model")
+    a = p.parse_args(argv)
+    env = make("hand_reach", physics="native")
+    if a.fit:
+        parts = [np.load(f) for f in a.fit]
+        samples = {k: np.concatenate([q[k] for q in parts]) for k in SAMPLES}
+        np.savez(a.out, **fit(env, samples), **{"sample_" + k: v for k, v in samples.items()})
+        print(f"{a.out}: model fitted on {len(samples['finger'])} goals from {len(parts)} files")
+        return 0
+    kin, hold = Kinematics(env), Hold(env)
+    want = [int(t) for t in a.types.split(",")]
+    keys = jax.random.split(jax.random.PRNGKey(a.seed), 40 * a.goals_per_type)
+    goals = np.asarray(jax.vmap(env._sample_goal)(keys), np.float64)
+    kind = goal_types(env, goals)
+    rows = {k: [] for k in SAMPLES}
+    t0 = time.time()
+    for f in want:
+        sel = goals[kind == f][: a.goals_per_type if f >= 0 else 1]
+        q_prev = kin.q0
+        for g in sel:
+            if f < 0:
+                q = kin.q0
+            else:
+                _, _, q = kin.solve(g, [kin.q0, q_prev])
+                q = kin.q0 if q is None else q
+                q_prev = q
+            ctrl, dist = solve_ctrl(hold, kin, g, q)
+            for k, v in zip(rows, (f, g, ctrl, dist)):
+                rows[k].append(v)
+            name = "initial" if f < 0 else FINGERS[f]
+            print(f"{name}: {dist * 100:.2f} cm  ({time.time() - t0:.0f} s)", flush=True)
+    np.savez(a.out, **{k: np.asarray(v) for k, v in rows.items()})
+    print(f"{a.out}: {len(rows['finger'])} goals; thumb index {THUMB}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
