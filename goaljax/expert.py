@@ -222,23 +222,20 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
 
     from goaljax.config import Config, with_defaults
     from goaljax.envs import make
-    from goaljax.train import BEST, CKPT, CONFIG, policy_params, snapshot_name, snapshots
-    from goaljax.trainer import make_trainer
+    from goaljax.train import BEST, CKPT, CONFIG, build_trainer, policy_params, snapshot_name, snapshots
 
     cfg_path = os.path.join(run_dir, CONFIG)
     if not os.path.isfile(cfg_path):
         raise ExpertError(f"{run_dir}: no {CONFIG} (not a goaljax run directory)")
     raw = json.load(open(cfg_path))
     cfg = with_defaults(Config.from_dict({k: raw[k] for k in ("env", "ddpg", "run", "goal") if k in raw}))
-    if cfg.run.algo not in ("her", "ddpg"):
-        raise ExpertError(f"{run_dir}: export takes an --algo her or ddpg run, this one is --algo {cfg.run.algo}")
     task, resolved = cfg.env.task, raw.get("resolved", {})
     from goaljax.envs import MODELS, PHYSICS
 
     physics = resolved.get("physics") if resolved.get("physics") in PHYSICS else cfg.env.physics
     model = resolved.get("model") if resolved.get("model") in MODELS else cfg.env.model
     env = make(task, physics, model=model)  # the backend and model it trained on
-    tr = make_trainer(cfg, env)
+    tr = build_trainer(cfg, env)  # a goal / ddpg_demo run's carry wraps the DDPG one (its demonstrator must resolve)
     seeds = list(range(cfg.run.seed, cfg.run.seed + cfg.run.num_seeds))
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
     mngr = ocp.CheckpointManager(os.path.abspath(os.path.join(run_dir, CKPT)))

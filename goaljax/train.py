@@ -168,11 +168,13 @@ def _ranks_in(kept: list, success: float, chunk: int, k: int) -> bool:
     return k > 0 and sum(1 for v in kept if v > (success, chunk)) < k
 
 
-def policy_params(base) -> dict:
-    """What an expert needs from a DDPG carry (one seed's, or seed-batched), as host arrays."""
+def policy_params(carry) -> dict:
+    """What an expert needs from a DDPG carry, or the GoAL / DDPG+Demo carry around one
+    (one seed's, or seed-batched), as host arrays."""
     import jax
     import numpy as np
 
+    base = carry.base if hasattr(carry, "base") else carry  # GoAL wraps the DDPG carry
     return jax.tree.map(np.asarray, {"actor": base.params.actor, "o_mean": base.o_norm.mean,
                                      "o_std": base.o_norm.std, "g_mean": base.g_norm.mean,
                                      "g_std": base.g_norm.std})
@@ -185,8 +187,7 @@ def snapshot_if_best(d: str, carry, seeds, success, chunk: int, env_steps: int, 
     from goaljax.expert import save
 
     have = snapshots(d)
-    base = carry.base if hasattr(carry, "base") else carry  # GoAL wraps the DDPG carry
-    params = policy_params(base)  # (seeds, ...) leaves; not the replay buffer
+    params = policy_params(carry)  # (seeds, ...) leaves; not the replay buffer
     for i, s in enumerate(seeds):
         v = float(success[i])
         if _ranks_in(have.get(s, []), v, chunk, k):

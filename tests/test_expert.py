@@ -208,3 +208,26 @@ def test_export_from_a_run_and_never_replace_a_better_expert(tmp_path, capsys):
     avg = dataclasses.replace(e1, params=mean)
     assert sel["average of checkpoints (chunks 1, 2) seed 0"] == ex.success_rate(make("point2d"), avg, 50,
                                                                                    seed=10_000)
+
+
+@pytest.mark.timeout(400)
+def test_export_from_a_ddpg_demo_run(tmp_path):
+    """A DDPG+Demo run's carry wraps the DDPG carry: export takes its policy (the
+    checkpoint's actor and normalizers) and records the algorithm."""
+    import orbax.checkpoint as ocp
+
+    from goaljax import train
+
+    run = str(tmp_path / "demo")
+    assert train.main(["--task", "point2d", "--algo", "ddpg_demo", "--expert", "scripted", "--num_demos", "8",
+                       "--demo_batch", "8", "--num_envs", "8", "--eval_every", "2", "--eval_episodes", "16",
+                       "--buffer_episodes", "200", "--n_batches", "4", "--batch_size", "32", "--hidden", "32",
+                       "--total_env_steps", "800", "--logdir", run]) == 0
+    man = ex.export(run, str(tmp_path / "exp"), episodes=50, select_episodes=50)
+    assert man["algo"] == "ddpg_demo" and man["config"]["goal"]["expert"] == "scripted"
+    e = ex.load("point2d", str(tmp_path / "exp"))
+    mngr = ocp.CheckpointManager(os.path.join(run, train.CKPT))
+    raw = mngr.restore(mngr.latest_step(), args=ocp.args.Composite(carry=ocp.args.StandardRestore()))["carry"]
+    mngr.close()
+    actor = jax.tree.map(lambda x: np.asarray(x)[0], raw["base"]["params"]["actor"])  # seed 0 of the saved carry
+    jax.tree.map(np.testing.assert_array_equal, jax.tree.leaves(e.params["actor"]), jax.tree.leaves(actor))
