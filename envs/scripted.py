@@ -88,26 +88,41 @@ def point2d(obs, goal, step=0.05):
 
 
 HAND_REACH_DEMO = os.path.join(os.path.dirname(__file__), "hand_reach_demo.npz")
+HAND_REACH_JITTER = 0.005  # m: the meeting point's N(0, σ²) jitter (reach.py), the feature scale
+
+
+def hand_reach_features(delta, degree: int):
+    """[1, δ/σ, and for degree 2 the 6 products (δ/σ)_i (δ/σ)_j, i ≤ j] of a thumb-goal offset
+    δ (…, 3); NumPy or JAX arrays alike."""
+    xp = np if isinstance(delta, np.ndarray) else jnp
+    d = delta / HAND_REACH_JITTER
+    cols = [xp.ones(d.shape[:-1] + (1,), d.dtype), d]
+    if degree >= 2:
+        cols.append(xp.stack([d[..., i] * d[..., j] for i in range(3) for j in range(i, 3)], -1))
+    return xp.concatenate(cols, -1)
 
 
 @functools.lru_cache(maxsize=None)
 def _hand_reach_model(path: str = HAND_REACH_DEMO) -> dict:
     with np.load(path) as z:
-        return {k: z[k].astype(np.float32) for k in ("c", "B", "ref", "c_init", "initial_goal", "ctrl_lo", "ctrl_hi")}
+        m = {k: z[k].astype(np.float32) for k in ("W", "ref", "c_init", "initial_goal", "ctrl_lo", "ctrl_hi")}
+        m["degree"] = int(z["degree"])
+    return m
 
 
 def hand_reach(obs, goal):
     """Constant actuator targets fitted per goal family (experiments/hand_reach_demo.py:
-    the simulated best held ctrl, linear in the thumb goal's offset from the family's
+    the simulated best held ctrl, a polynomial in the thumb goal's offset from the family's
     mean). The family is read off the goal: the finger whose target left its initial
     position (none: all back to initial). Open loop: ``obs`` is not read (fingertip
     feedback through the family's mean Jacobian made it worse: README)."""
     del obs
-    M = {k: jnp.asarray(v) for k, v in _hand_reach_model().items()}  # numpy cached, not traced values
+    M = _hand_reach_model()
+    W, ref = jnp.asarray(M["W"]), jnp.asarray(M["ref"])  # numpy cached, not traced values
     G, init = goal.reshape(5, 3), M["initial_goal"].reshape(5, 3)
     moved = jnp.linalg.norm(G[:4] - init[:4], axis=-1)
     f = jnp.argmax(moved)
-    ctrl = jnp.where(moved.max() < 1e-4, M["c_init"], M["c"][f] + M["B"][f] @ (G[4] - M["ref"][f]))
+    ctrl = jnp.where(moved.max() < 1e-4, M["c_init"], hand_reach_features(G[4] - ref[f], M["degree"]) @ W[f])
     lo, hi = M["ctrl_lo"], M["ctrl_hi"]
     return jnp.clip((2 * ctrl - hi - lo) / (hi - lo), -1.0, 1.0)  # inverse of hand.py's centre + a·half-range
 

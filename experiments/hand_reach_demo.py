@@ -8,20 +8,24 @@ MuJoCo C (contacts, gravity and the servos' finite gains included), brings the 5
 fingertips closest to the goal: start from the coupled-IK pose of
 ``hand_reach_reachability`` (a few joint-space servo corrections, since the finger servos'
 gain of 1 N·m/rad leaves a large steady-state error), then a least-squares search over the
-20 ctrls on the simulated outcome. Per family it fits ctrl ≈ c + B·(thumb goal − mean);
+20 ctrls on the simulated outcome. Per family it fits ctrl as a polynomial (``--degree``
+1 or 2) of the thumb goal's offset from the family mean;
 the result is ``envs/hand_reach_demo.npz`` (model and samples), read by
 ``envs.scripted.hand_reach``.
 
-    python -m experiments.hand_reach_demo [--goals_per_type 12] [--types 0,1,2,3] [--out F]
+    python -m experiments.hand_reach_demo [--goals_per_type 12] [--types=-1,0,1,2,3] [--out F]
+    python -m experiments.hand_reach_demo --fit A.npz B.npz ... [--degree 1|2]
 
-Types: -1 all-back-to-initial, 0-3 thumb meets ff/mf/rf/lf. Runs over disjoint ``--types``
-can go in parallel (``--out`` each its own file); ``--fit A.npz B.npz ...`` joins them and
-writes the model.
+Types: -1 all-back-to-initial, 0-3 thumb meets ff/mf/rf/lf. Runs over other ``--types`` or
+another ``--seed`` can go in parallel (``--out`` each its own file; each is saved after
+every goal, so a stopped run keeps what it solved); ``--fit A.npz B.npz ...`` joins them
+and writes the model.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import jax
@@ -33,6 +37,7 @@ from experiments.hand_reach_reachability import FINGERS, Kinematics, goal_types
 from goaljax.envs import make
 from goaljax.envs.hand import THUMB
 from goaljax.envs.physics.base import STATE_SPEC
+from goaljax.envs.scripted import hand_reach_features
 
 OUT = "envs/hand_reach_demo.npz"
 
@@ -76,27 +81,37 @@ def solve_ctrl(hold: Hold, kin: Kinematics, goal, q, servo_iters=3, max_nfev=30)
 SAMPLES = ("finger", "goal", "ctrl", "dist")
 
 
-def fit(env, s: dict, max_dist: float = 0.012) -> dict:
-    """Per family f (0-3): ctrl ≈ c[f] + B[f]·(thumb goal − ref[f]) by least squares over its
+def fit(env, s: dict, degree: int = 1, max_dist: float = 0.012) -> dict:
+    """Per family f (0-3): ctrl ≈ features(thumb goal − ref[f]) @ W[f] (a polynomial of
+    ``degree`` 1 or 2, ``envs.scripted.hand_reach_features``) by least squares over its
     samples within ``max_dist`` of their goal (the unreachable ones would bend the fit);
     ``c_init``, the all-back-to-initial ctrl. Plus the constants the controller needs."""
+    if degree not in (1, 2):
+        raise ValueError(f"degree must be 1 or 2, got {degree}")
     m = env.mj_model
     lo, hi = m.actuator_ctrlrange.T
-    c, B, ref = [], [], []
+    W, ref = [], []
     for f in range(4):
         sel = (s["finger"] == f) & (s["dist"] < max_dist)
-        if sel.sum() < 5:
-            raise ValueError(f"family {FINGERS[f]}: {sel.sum()} samples within {max_dist} m; need 5 for a linear fit")
+        need = 2 * hand_reach_features(np.zeros(3), degree).size  # twice the coefficients
+        if sel.sum() < need:
+            raise ValueError(f"family {FINGERS[f]}: {sel.sum()} samples within {max_dist} m; "
+                             f"a degree-{degree} fit needs {need}")
         th = s["goal"][sel].reshape(-1, 5, 3)[:, THUMB]
-        r = th.mean(0)
-        X = np.concatenate([np.ones((sel.sum(), 1)), th - r], 1)
+        X = hand_reach_features(th - th.mean(0), degree)
         coef, *_ = np.linalg.lstsq(X, s["ctrl"][sel], rcond=None)
-        c.append(coef[0]), B.append(coef[1:].T), ref.append(r)
+        W.append(coef), ref.append(th.mean(0))
     init = s["ctrl"][s["finger"] < 0]
     if not len(init):
         raise ValueError("no all-back-to-initial sample (run with --types=-1,...)")
-    return dict(c=np.array(c), B=np.array(B), ref=np.array(ref), c_init=init[0],
+    return dict(W=np.array(W), ref=np.array(ref), degree=np.asarray(degree), c_init=init[0],
                 initial_goal=np.asarray(env.initial_goal), ctrl_lo=lo, ctrl_hi=hi)
+
+
+def save(path: str, rows: dict) -> None:
+    tmp = path + ".tmp.npz"
+    np.savez(tmp, **{k: np.asarray(v) for k, v in rows.items()})
+    os.replace(tmp, path)
 
 
 def main(argv=None) -> int:
@@ -106,12 +121,13 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=11)
     p.add_argument("--out", default=OUT)
     p.add_argument("--fit", nargs="+", default=None, metavar="NPZ", help="join the samples of runs over disjoint --types and fit the model")
+    p.add_argument("--degree", type=int, default=1, choices=(1, 2), help="--fit: polynomial degree in the thumb goal")
     a = p.parse_args(argv)
     env = make("hand_reach", physics="native")
     if a.fit:
         parts = [np.load(f) for f in a.fit]
         samples = {k: np.concatenate([q[k] for q in parts]) for k in SAMPLES}
-        np.savez(a.out, **fit(env, samples), **{"sample_" + k: v for k, v in samples.items()})
+        np.savez(a.out, **fit(env, samples, a.degree), **{"sample_" + k: v for k, v in samples.items()})
         print(f"{a.out}: model fitted on {len(samples['finger'])} goals from {len(parts)} files")
         return 0
     kin, hold = Kinematics(env), Hold(env)
@@ -136,8 +152,8 @@ def main(argv=None) -> int:
                 rows[k].append(v)
             name = "initial" if f < 0 else FINGERS[f]
             print(f"{name}: {dist * 100:.2f} cm  ({time.time() - t0:.0f} s)", flush=True)
-    np.savez(a.out, **{k: np.asarray(v) for k, v in rows.items()})
-    print(f"{a.out}: {len(rows['finger'])} goals; thumb index {THUMB}")
+            save(a.out, rows)  # after every goal: a stopped run keeps what it solved
+    print(f"{a.out}: {len(rows['finger'])} goals")
     return 0
 
 

@@ -313,7 +313,12 @@ def test_hand_reach_scripted_matches_numpy_and_solves_ring_goals(reach):
     M = np.load(HAND_REACH_DEMO)
     ref = np.empty((64, 20))
     for i, (goal, f) in enumerate(zip(g, kind)):
-        ctrl = M["c_init"] if f < 0 else M["c"][f] + M["B"][f] @ (goal.reshape(5, 3)[4] - M["ref"][f])
+        if f < 0:
+            ctrl = M["c_init"]
+        else:
+            d = (goal.reshape(5, 3)[4] - M["ref"][f]) / 0.005
+            feats = [1.0, *d] + ([d[i] * d[j] for i in range(3) for j in range(i, 3)] if M["degree"] == 2 else [])
+            ctrl = np.asarray(feats) @ M["W"][f]
         ref[i] = np.clip((ctrl - (M["ctrl_hi"] + M["ctrl_lo"]) / 2) / ((M["ctrl_hi"] - M["ctrl_lo"]) / 2), -1, 1)
     np.testing.assert_allclose(act, ref, atol=1e-5)
     assert set(kind.tolist()) == {-1, 0, 1, 2, 3}
@@ -329,27 +334,32 @@ def test_hand_reach_scripted_matches_numpy_and_solves_ring_goals(reach):
 
 @pytest.mark.timeout(120)
 def test_hand_reach_demo_fit_and_hold(reach):
-    """fit recovers an exactly linear ctrl(thumb goal) per family and skips far-off samples;
-    Hold of the fitted all-back-to-initial ctrl leaves the fingertips within 1 mm of home."""
+    """fit recovers an exact linear / quadratic ctrl(thumb goal) per family and skips far-off
+    samples; Hold of the fitted all-back-to-initial ctrl leaves the fingertips within 1 mm of home."""
     from experiments.hand_reach_demo import Hold, fit
-    from goaljax.envs.scripted import HAND_REACH_DEMO
+    from goaljax.envs.scripted import HAND_REACH_DEMO, hand_reach_features
 
     rng = np.random.default_rng(0)
-    c0, B0 = rng.normal(size=(4, 20)), rng.normal(size=(4, 20, 3))
-    rows = {"finger": [-1], "goal": [np.asarray(reach.initial_goal)], "ctrl": [np.zeros(20)], "dist": [0.0]}
+    c0, B0, Q0 = rng.normal(size=(4, 20)), rng.normal(size=(4, 20, 3)), rng.normal(size=(4, 20, 3))
+    home = np.asarray(reach.initial_goal)
+    rows = {"finger": [-1], "goal": [home], "ctrl": [np.zeros((2, 20))], "dist": [0.0]}
     for f in range(4):
-        for k in range(8):
-            goal = np.asarray(reach.initial_goal) + rng.normal(scale=0.005, size=15)
-            off = goal.reshape(5, 3)[4]
-            far = k == 7  # unreachable: must not enter the fit
+        for k in range(21):
+            goal = home + rng.normal(scale=0.005, size=15)
+            th = goal.reshape(5, 3)[4]
+            far = k == 20  # unreachable: must not enter the fit
             rows["finger"].append(f), rows["goal"].append(goal), rows["dist"].append(0.05 if far else 0.005)
-            rows["ctrl"].append(np.full(20, 99.0) if far else c0[f] + B0[f] @ off)
+            lin = c0[f] + B0[f] @ th
+            rows["ctrl"].append(np.full((2, 20), 99.0) if far else np.stack([lin, lin + Q0[f] @ th ** 2]))
     s = {k: np.asarray(v) for k, v in rows.items()}
-    m = fit(reach, s)
-    for f in range(4):
-        np.testing.assert_allclose(m["c"][f] - m["B"][f] @ m["ref"][f], c0[f], atol=1e-8)
-        np.testing.assert_allclose(m["B"][f], B0[f], atol=1e-8)
+    for deg in (1, 2):
+        m = fit(reach, {**s, "ctrl": s["ctrl"][:, deg - 1]}, degree=deg)
+        for f in range(4):
+            sel = (s["finger"] == f) & (s["dist"] < 0.01)
+            th = s["goal"][sel].reshape(-1, 5, 3)[:, 4]
+            pred = hand_reach_features(th - m["ref"][f], deg) @ m["W"][f]
+            np.testing.assert_allclose(pred, s["ctrl"][sel, deg - 1], atol=1e-6)
     with pytest.raises(ValueError, match="family rf: 0 samples"):
-        fit(reach, {**s, "finger": np.where(s["finger"] == 2, 0, s["finger"])})
+        fit(reach, {**s, "ctrl": s["ctrl"][:, 0], "finger": np.where(s["finger"] == 2, 0, s["finger"])})
     _, tips = Hold(reach)(np.load(HAND_REACH_DEMO)["c_init"])
     assert np.linalg.norm(tips - np.asarray(reach.initial_goal)) < 1e-3
