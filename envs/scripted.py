@@ -3,7 +3,7 @@
 They read the phase of the task from the observation alone (no memory), so they can
 replay any episode from its initial state inside the graph: test oracles, and a
 fallback demonstrator (``--expert scripted``). Observation layout: fetch.py ``_obs``.
-hand_reach's is a fitted feed-forward map plus fingertip feedback (``hand_reach``).
+hand_reach's holds actuator targets fitted per goal family (``hand_reach``, open loop).
 """
 
 from __future__ import annotations

@@ -120,7 +120,7 @@ def main(argv=None) -> int:
     p.add_argument("--types", default="-1,0,1,2,3")
     p.add_argument("--seed", type=int, default=11)
     p.add_argument("--out", default=OUT)
-    p.add_argument("--fit", nargs="+", default=None, metavar="NPZ", help="join the samples of runs over disjoint --types and fit the model")
+    p.add_argument("--fit", nargs="+", default=None, metavar="NPZ", help="join the samples of sampling runs and fit the model")
     p.add_argument("--degree", type=int, default=1, choices=(1, 2), help="--fit: polynomial degree in the thumb goal")
     a = p.parse_args(argv)
     env = make("hand_reach", physics="native")

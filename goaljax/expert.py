@@ -208,6 +208,14 @@ def scorer(env, template: Expert, chunk: int = 1000) -> Callable:
 
 
 # ----- export from a training run ------------------------------------------------------
+def policy_meta(cfg, env) -> dict:
+    """The manifest fields ``load`` needs to rebuild a policy of this run's shape."""
+    d = cfg.ddpg
+    return {"task": cfg.env.task, "obs_size": env.observation_size, "goal_size": env.goal_size,
+            "action_size": env.action_size, "architecture": {"hidden": d.hidden, "layers": d.layers, "output": "tanh"},
+            "clip_obs": d.clip_obs, "norm_clip": d.norm_clip}
+
+
 def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000,
            command: str | None = None, select_episodes: int = 1000, step: int | None = None,
            force: bool = False) -> dict:
@@ -330,9 +338,7 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
         "command": command or f"python -m goaljax.train (config below); exported from {run_dir}",
         "config": cfg.to_dict(),
         "jax": jax.__version__,
-        "obs_size": env.observation_size, "goal_size": env.goal_size, "action_size": env.action_size,
-        "architecture": {"hidden": d.hidden, "layers": d.layers, "output": "tanh"},
-        "clip_obs": d.clip_obs, "norm_clip": d.norm_clip,
+        **policy_meta(cfg, env),
         "success": {"rate": rate, "episodes": episodes, "physics": env.physics, "model": env.model,
                     "goals": "fresh resets from PRNGKey(20000), not those used to pick the seed",
                     "eval_wall_s": round(time.time() - t0, 1)},

@@ -181,7 +181,8 @@ def policy_params(carry) -> dict:
 
 
 def snapshot_if_best(d: str, carry, seeds, success, chunk: int, env_steps: int, wall: float, k: int,
-                     eval_episodes: int) -> None:
+                     eval_episodes: int, meta: dict) -> None:
+    """``meta`` (expert.policy_meta): the snapshot is a loadable expert (``--expert PATH``)."""
     import jax
 
     from goaljax.expert import save
@@ -191,7 +192,7 @@ def snapshot_if_best(d: str, carry, seeds, success, chunk: int, env_steps: int, 
     for i, s in enumerate(seeds):
         v = float(success[i])
         if _ranks_in(have.get(s, []), v, chunk, k):
-            info = {"seed": s, "chunk": chunk, "env_steps": env_steps, "eval_success": v,
+            info = {**meta, "seed": s, "chunk": chunk, "env_steps": env_steps, "eval_success": v,
                     "eval_episodes": eval_episodes, "wall_s": round(wall, 3)}
             save(os.path.join(d, BEST, snapshot_name(s, chunk)),
                  jax.tree.map(lambda x: x[i], params), info)
@@ -240,6 +241,7 @@ def run(cfg: Config) -> int:
     import orbax.checkpoint as ocp
 
     from goaljax.envs import make
+    from goaljax.expert import policy_meta
     from goaljax.goal import SEED_AXIS
 
     e, r = cfg.env, cfg.run
@@ -255,6 +257,7 @@ def run(cfg: Config) -> int:
     d = r.logdir
     thr = stop_threshold(r)
     meta = {"task": e.task, "physics": env.physics, "model": env.model, "jax": jax.__version__}
+    snap_meta = {**policy_meta(cfg, env), "physics": env.physics, "model": env.model}
     mngr = ocp.CheckpointManager(os.path.abspath(os.path.join(d, CKPT)),
                                  options=ocp.CheckpointManagerOptions(max_to_keep=r.keep_checkpoints, create=True))
     init = jax.vmap(tr.init)
@@ -336,7 +339,8 @@ def run(cfg: Config) -> int:
         for i, s in enumerate(seeds):
             history[s].append(float(m["eval_success"][i]))
         if r.keep_best:
-            snapshot_if_best(d, carry, seeds, m["eval_success"], ci + 1, steps, wall, r.keep_best, r.eval_episodes)
+            snapshot_if_best(d, carry, seeds, m["eval_success"], ci + 1, steps, wall, r.keep_best, r.eval_episodes,
+                             snap_meta)
         stop = thr is not None and held(history, thr, r.stop_evals)
         out_of_time = r.time_limit is not None and time.time() - t0 >= r.time_limit
         if (ci + 1) % r.checkpoint_every == 0 or ci + 1 == n_chunks or stop or out_of_time:

@@ -88,6 +88,12 @@ def test_best_snapshots_follow_evaluations_and_resume(tmp_path, capsys):
         assert info[0] == info[1]
         pa, pb = (jax.tree.leaves(expert.read_params(os.path.join(best(d), n, expert.PARAMS))) for d in (a, b))
         assert all(np.array_equal(x, y) for x, y in zip(pa, pb))
+    # a snapshot is a loadable expert (--expert PATH), with the run's policy shape
+    e = expert.load("point2d", os.path.join(best(b), n), env=make("point2d"))
+    dd = json.load(open(os.path.join(b, "config.json")))["ddpg"]
+    assert (e.hidden, e.layers, e.clip_obs, e.action_size) == (dd["hidden"], dd["layers"], dd["clip_obs"], 2)
+    with pytest.raises(expert.ExpertError, match="trained for 'point2d'"):
+        expert.load("fetch_reach", os.path.join(best(b), n))
 
 
 GOAL_SMALL = ["--task", "point2d", "--algo", "goal", "--expert", "scripted", "--num_envs", "8", "--eval_every", "2",
