@@ -50,6 +50,14 @@ REACH_INITIAL_QPOS = {
 }
 
 
+def reach_goal_family(goal, initial_goal):
+    """A HandReach goal's family (one example): -1 if every fingertip target is its initial
+    position, else the finger (0-3: ff, mf, rf, lf) whose target left it to meet the thumb."""
+    G, init = jnp.reshape(goal, (5, 3)), jnp.reshape(jnp.asarray(initial_goal, jnp.float32), (5, 3))
+    moved = jnp.linalg.norm(G[:4] - init[:4], axis=-1)
+    return jnp.where(moved.max() < 1e-4, -1, jnp.argmax(moved))
+
+
 def robot_joints(m: mujoco.MjModel) -> list[str]:
     """robot_get_obs order: the model's joints whose names start with 'robot'."""
     names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(m.njnt)]

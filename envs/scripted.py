@@ -14,6 +14,8 @@ import os
 import jax.numpy as jnp
 import numpy as np
 
+from goaljax.envs.hand import reach_goal_family
+
 STEP = 0.05  # metres of mocap motion per unit action (fetch_env.py:92)
 
 
@@ -119,10 +121,9 @@ def hand_reach(obs, goal):
     del obs
     M = _hand_reach_model()
     W, ref = jnp.asarray(M["W"]), jnp.asarray(M["ref"])  # numpy cached, not traced values
-    G, init = goal.reshape(5, 3), M["initial_goal"].reshape(5, 3)
-    moved = jnp.linalg.norm(G[:4] - init[:4], axis=-1)
-    f = jnp.argmax(moved)
-    ctrl = jnp.where(moved.max() < 1e-4, M["c_init"], hand_reach_features(G[4] - ref[f], M["degree"]) @ W[f])
+    f = reach_goal_family(goal, M["initial_goal"])
+    fi = jnp.maximum(f, 0)  # the home family's -1 picks c_init below
+    ctrl = jnp.where(f < 0, M["c_init"], hand_reach_features(goal.reshape(5, 3)[4] - ref[fi], M["degree"]) @ W[fi])
     lo, hi = M["ctrl_lo"], M["ctrl_hi"]
     return jnp.clip((2 * ctrl - hi - lo) / (hi - lo), -1.0, 1.0)  # inverse of hand.py's centre + a·half-range
 

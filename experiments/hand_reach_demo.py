@@ -64,7 +64,7 @@ class Hold:
         return d.qpos.copy(), d.site_xpos[self.sites].reshape(-1).copy()
 
 
-def solve_ctrl(hold: Hold, kin: Kinematics, goal, q, servo_iters=3, max_nfev=30):
+def solve_ctrl(hold: Hold, goal, q, servo_iters=3, max_nfev=30):
     """(ctrl, tip distance) for one goal, from the IK pose ``q``."""
     c, best = q[hold.qa].copy(), (np.inf, None)
     for _ in range(servo_iters):  # joint-space servo correction: c += q* − q(steady)
@@ -90,10 +90,10 @@ def fit(env, s: dict, degree: int = 1, max_dist: float = 0.012) -> dict:
         raise ValueError(f"degree must be 1 or 2, got {degree}")
     m = env.mj_model
     lo, hi = m.actuator_ctrlrange.T
+    need = 2 * hand_reach_features(np.zeros(3), degree).size  # samples per family: twice the coefficients
     W, ref = [], []
     for f in range(4):
         sel = (s["finger"] == f) & (s["dist"] < max_dist)
-        need = 2 * hand_reach_features(np.zeros(3), degree).size  # twice the coefficients
         if sel.sum() < need:
             raise ValueError(f"family {FINGERS[f]}: {sel.sum()} samples within {max_dist} m; "
                              f"a degree-{degree} fit needs {need}")
@@ -147,7 +147,7 @@ def main(argv=None) -> int:
                 _, _, q = kin.solve(g, [kin.q0, q_prev])
                 q = kin.q0 if q is None else q
                 q_prev = q
-            ctrl, dist = solve_ctrl(hold, kin, g, q)
+            ctrl, dist = solve_ctrl(hold, g, q)
             for k, v in zip(rows, (f, g, ctrl, dist)):
                 rows[k].append(v)
             name = "initial" if f < 0 else FINGERS[f]

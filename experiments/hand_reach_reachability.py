@@ -16,12 +16,13 @@ from __future__ import annotations
 import argparse
 
 import jax
+import jax.numpy as jnp
 import mujoco
 import numpy as np
 from scipy.optimize import least_squares
 
 from goaljax.envs import make
-from goaljax.envs.hand import FINGERTIPS
+from goaljax.envs.hand import FINGERTIPS, reach_goal_family
 from goaljax.envs.physics.base import STATE_SPEC
 
 FINGERS = ("ff", "mf", "rf", "lf")
@@ -62,10 +63,9 @@ class Kinematics:
 
 
 def goal_types(env, goals):
-    """-1 for the all-back-to-initial goals, else the finger index the thumb meets."""
-    init = np.asarray(env.initial_goal).reshape(5, 3)
-    moved = np.linalg.norm(goals.reshape(-1, 5, 3)[:, :4] - init[:4], axis=-1)
-    return np.where(moved.max(1) < 1e-6, -1, moved.argmax(1))
+    """-1 for the all-back-to-initial goals, else the finger index the thumb meets
+    (``reach_goal_family`` over a batch)."""
+    return np.asarray(jax.vmap(reach_goal_family, (0, None))(jnp.asarray(goals, jnp.float32), env.initial_goal))
 
 
 def main(argv=None) -> int:

@@ -257,7 +257,7 @@ def run(cfg: Config) -> int:
     d = r.logdir
     thr = stop_threshold(r)
     meta = {"task": e.task, "physics": env.physics, "model": env.model, "jax": jax.__version__}
-    snap_meta = {**policy_meta(cfg, env), "physics": env.physics, "model": env.model}
+    snap_meta = {**meta, **policy_meta(cfg, env)}
     mngr = ocp.CheckpointManager(os.path.abspath(os.path.join(d, CKPT)),
                                  options=ocp.CheckpointManagerOptions(max_to_keep=r.keep_checkpoints, create=True))
     init = jax.vmap(tr.init)

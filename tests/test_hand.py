@@ -299,7 +299,7 @@ def test_hand_manipulate_breakdown_halves():
 @pytest.mark.timeout(300)
 def test_hand_reach_scripted_matches_numpy_and_solves_ring_goals(reach):
     """The scripted demonstrator's action equals a NumPy evaluation of its fitted model
-    (family read off the goal, c + B·(thumb goal − ref), ctrl → action), and held for an
+    (family read off the goal, features(thumb goal − ref) @ W, ctrl → action), and held for an
     episode it meets goals of every family, thumb–ring included (the trained expert meets
     none of those: experiments/results/hand_reach_breakdown.md)."""
     from experiments.hand_reach_reachability import goal_types
