@@ -11,10 +11,14 @@ gain of 1 N·m/rad leaves a large steady-state error), then a least-squares sear
 20 ctrls on the simulated outcome. Per family it fits ctrl as a polynomial (``--degree``
 1 or 2) of the thumb goal's offset from the family mean;
 the result is ``envs/hand_reach_demo.npz`` (model and samples), read by
-``envs.scripted.hand_reach``.
+``envs.scripted.hand_reach``. ``--refine`` then tunes that polynomial's coefficients on the
+objective itself: Levenberg–Marquardt on the fingertip error of the held ctrl the
+polynomial gives, over fresh goals per family (a fit to per-goal solutions averages
+solutions of a redundant 20-ctrl / 15-coordinate problem that need not agree).
 
     python -m experiments.hand_reach_demo [--goals_per_type 12] [--types=-1,0,1,2,3] [--out F]
     python -m experiments.hand_reach_demo --fit A.npz B.npz ... [--degree 1|2]
+    python -m experiments.hand_reach_demo --refine [--types=0,1,2,3] [--refine_goals 100] [--iters 8] [--seed S]
 
 Types: -1 all-back-to-initial, 0-3 thumb meets ff/mf/rf/lf. Runs over other ``--types`` or
 another ``--seed`` can go in parallel (``--out`` each its own file; each is saved after
@@ -108,6 +112,74 @@ def fit(env, s: dict, degree: int = 1, max_dist: float = 0.012) -> dict:
                 initial_goal=np.asarray(env.initial_goal), ctrl_lo=lo, ctrl_hi=hi)
 
 
+def _init_worker():
+    global _HOLD
+    _HOLD = Hold(make("hand_reach", physics="native"))
+
+
+def _tips_and_jac(args):
+    """(tips, d tips / d ctrl) of the held ctrl, forward differences of ``step``."""
+    c, step = args
+    tips = _HOLD(c)[1]
+    J = np.empty((tips.size, c.size))
+    for j in range(c.size):
+        e = np.zeros_like(c)
+        e[j] = step
+        J[:, j] = (_HOLD(c + e)[1] - tips) / step
+    return tips, J
+
+
+def _tips(c):
+    return _HOLD(c)[1]
+
+
+def refine(env, model: dict, goals: np.ndarray, kind: np.ndarray, iters: int = 8, workers: int = 2,
+           huber: float = 0.01, step: float = 1e-3, families=range(4), log=print) -> dict:
+    """Levenberg–Marquardt per family f on W[f], minimising Σ_goals ρ(‖tips(clip(φ(g) W[f])) − g‖)
+    with ρ the Huber loss at ``huber`` m (IRLS weights min(1, huber/d): goals the hand cannot
+    reach, 1/4 of the ring family's, would otherwise dominate). The Jacobian of the tips in W
+    is J_c(c) ⊗ φ(g), J_c by forward differences of the simulated hold. Returns the model with
+    the new W; a step is kept only when it lowers the robust cost."""
+    import multiprocessing as mp
+
+    lo, hi = model["ctrl_lo"], model["ctrl_hi"]
+    W = np.array(model["W"], np.float64)
+    deg = int(model["degree"])
+    with mp.get_context("spawn").Pool(workers, initializer=_init_worker) as pool:
+        for f in families:
+            g = goals[kind == f]
+            Phi = hand_reach_features(g.reshape(-1, 5, 3)[:, THUMB] - model["ref"][f], deg)  # (n, p)
+            ctrl = lambda w: np.clip(Phi @ w, lo, hi)
+
+            def cost(tips):
+                d = np.linalg.norm(tips - g, axis=1)
+                return np.where(d < huber, 0.5 * d ** 2, huber * (d - 0.5 * huber)).sum(), d
+
+            mu = 1e-3
+            tips = np.array(pool.map(_tips, list(ctrl(W[f]))))
+            c0, d = cost(tips)
+            log(f"{FINGERS[f]}: {len(g)} goals, start success {(d < 0.01).mean():.3f}, median {np.median(d) * 100:.2f} cm")
+            for it in range(iters):
+                out = pool.map(_tips_and_jac, [(c, step) for c in ctrl(W[f])])
+                r = np.stack([t for t, _ in out]) - g  # (n, 15)
+                inside = ((Phi @ W[f]) > lo) & ((Phi @ W[f]) < hi)  # clipped ctrls do not move
+                Jc = np.stack([J for _, J in out]) * inside[:, None, :]  # (n, 15, 20)
+                w = np.minimum(1.0, huber / np.maximum(np.linalg.norm(r, axis=1), 1e-12))
+                A = np.einsum("nkc,np->nkcp", Jc, Phi).reshape(len(g) * 15, -1) * np.repeat(np.sqrt(w), 15)[:, None]
+                b = (r * np.sqrt(w)[:, None]).reshape(-1)
+                H, grad = A.T @ A, A.T @ b
+                for _ in range(6):  # LM: grow the damping until the step helps
+                    dW = -np.linalg.solve(H + mu * np.diag(np.diag(H) + 1e-12), grad).reshape(W[f].T.shape).T
+                    trial = np.array(pool.map(_tips, list(ctrl(W[f] + dW))))
+                    c1, d1 = cost(trial)
+                    if c1 < c0:
+                        W[f], c0, d, mu = W[f] + dW, c1, d1, mu / 3
+                        break
+                    mu *= 10
+                log(f"  iter {it + 1}: success {(d < 0.01).mean():.3f}, median {np.median(d) * 100:.2f} cm, damping {mu:.1e}")
+    return {**model, "W": W}
+
+
 def save(path: str, rows: dict) -> None:
     tmp = path + ".tmp.npz"
     np.savez(tmp, **{k: np.asarray(v) for k, v in rows.items()})
@@ -122,8 +194,28 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=OUT)
     p.add_argument("--fit", nargs="+", default=None, metavar="NPZ", help="join the samples of sampling runs and fit the model")
     p.add_argument("--degree", type=int, default=1, choices=(1, 2), help="--fit: polynomial degree in the thumb goal")
+    p.add_argument("--refine", action="store_true", help="tune the model in --out on fresh goals (Levenberg–Marquardt)")
+    p.add_argument("--refine_goals", type=int, default=100, help="--refine: goals per family")
+    p.add_argument("--iters", type=int, default=8, help="--refine: iterations per family")
+    p.add_argument("--workers", type=int, default=2, help="--refine: simulation processes")
     a = p.parse_args(argv)
     env = make("hand_reach", physics="native")
+    if a.refine:
+        with np.load(a.out) as z:
+            model = dict(z)
+        keys = jax.random.split(jax.random.PRNGKey(a.seed), 6 * a.refine_goals)
+        goals = np.asarray(jax.vmap(env._sample_goal)(keys), np.float64)
+        kind = goal_types(env, goals)
+        fams = [int(t) for t in a.types.split(",") if int(t) >= 0]
+        short = [FINGERS[f] for f in fams if (kind == f).sum() < a.refine_goals]
+        if short:
+            raise ValueError(f"families {short} drew fewer than {a.refine_goals} goals; use another --seed")
+        keep = np.concatenate([np.where(kind == f)[0][: a.refine_goals] for f in fams])
+        model = refine(env, model, goals[keep], kind[keep], a.iters, a.workers, families=fams)
+        log = f"{a.types}: {a.refine_goals} goals per family, seed {a.seed}, {a.iters} iterations"
+        save(a.out, {**model, "refine_log": np.append(model.get("refine_log", []), log)})
+        print(f"{a.out}: refined ({log})")
+        return 0
     if a.fit:
         parts = [np.load(f) for f in a.fit]
         samples = {k: np.concatenate([q[k] for q in parts]) for k in SAMPLES}

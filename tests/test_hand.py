@@ -363,3 +363,34 @@ def test_hand_reach_demo_fit_and_hold(reach):
         fit(reach, {**s, "ctrl": s["ctrl"][:, 0], "finger": np.where(s["finger"] == 2, 0, s["finger"])})
     _, tips = Hold(reach)(np.load(HAND_REACH_DEMO)["c_init"])
     assert np.linalg.norm(tips - np.asarray(reach.initial_goal)) < 1e-3
+
+
+@pytest.mark.timeout(300)
+def test_hand_reach_demo_refine_recovers_a_perturbed_model(reach):
+    """Levenberg–Marquardt on the held-ctrl fingertip error: from the shipped mf model with
+    its constant term knocked off by 0.15 rad (success on these goals falls to ~0), three
+    iterations bring most goals back under 1 cm. A wrongly assembled Jacobian (J_c ⊗ φ)
+    gives steps that do not lower the cost, which refine rejects, so the model would stay put."""
+    from experiments.hand_reach_demo import Hold, refine
+    from experiments.hand_reach_reachability import goal_types
+    from goaljax.envs.scripted import HAND_REACH_DEMO, hand_reach_features
+
+    model = dict(np.load(HAND_REACH_DEMO))
+    goals = np.asarray(jax.vmap(reach._sample_goal)(jax.random.split(jax.random.PRNGKey(8), 64)), np.float64)
+    kind = goal_types(reach, goals)
+    sel = np.where(kind == 1)[0][:6]
+    goals, kind = goals[sel], kind[sel]
+    W = model["W"].copy()
+    W[1, 0] += 0.15 * np.sign(np.random.default_rng(0).normal(size=20))
+    hold = Hold(reach)
+
+    def success(m):
+        th = goals.reshape(-1, 5, 3)[:, 4] - m["ref"][1]
+        c = np.clip(hand_reach_features(th, int(m["degree"])) @ m["W"][1], m["ctrl_lo"], m["ctrl_hi"])
+        return np.mean([np.linalg.norm(hold(ci)[1] - g) < 0.01 for ci, g in zip(c, goals)])
+
+    bad = {**model, "W": W}
+    assert success(bad) <= 0.2
+    out = refine(reach, bad, goals, kind, iters=3, workers=2, families=[1], log=lambda *_: None)
+    assert success(out) >= 0.6
+    np.testing.assert_array_equal(out["W"][[0, 2, 3]], W[[0, 2, 3]])  # other families untouched
