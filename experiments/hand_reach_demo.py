@@ -133,13 +133,14 @@ def _tips(c):
     return _HOLD(c)[1]
 
 
-def refine(env, model: dict, goals: np.ndarray, kind: np.ndarray, iters: int = 8, workers: int = 2,
+def refine(model: dict, goals: np.ndarray, kind: np.ndarray, iters: int = 8, workers: int = 2,
            huber: float = 0.01, step: float = 1e-3, families=range(4), log=print) -> dict:
     """Levenberg–Marquardt per family f on W[f], minimising Σ_goals ρ(‖tips(clip(φ(g) W[f])) − g‖)
     with ρ the Huber loss at ``huber`` m (IRLS weights min(1, huber/d): goals the hand cannot
     reach, 1/4 of the ring family's, would otherwise dominate). The Jacobian of the tips in W
     is J_c(c) ⊗ φ(g), J_c by forward differences of the simulated hold. Returns the model with
-    the new W; a step is kept only when it lowers the robust cost."""
+    the new W; a step is kept only when it lowers the robust cost. The ``workers`` processes
+each build their own native hand_reach env."""
     import multiprocessing as mp
 
     lo, hi = model["ctrl_lo"], model["ctrl_hi"]
@@ -201,17 +202,21 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     env = make("hand_reach", physics="native")
     if a.refine:
+        fams = [int(t) for t in a.types.split(",") if int(t) >= 0]
+        if not fams or not set(fams) <= {0, 1, 2, 3}:
+            raise SystemExit(f"--refine: --types must list finger families among 0,1,2,3 (ff, mf, rf, lf), got {a.types!r}")
+        if not os.path.exists(a.out):
+            raise SystemExit(f"--refine: no model at --out {a.out} (make one with --fit)")
         with np.load(a.out) as z:
             model = dict(z)
         keys = jax.random.split(jax.random.PRNGKey(a.seed), 6 * a.refine_goals)
         goals = np.asarray(jax.vmap(env._sample_goal)(keys), np.float64)
         kind = goal_types(env, goals)
-        fams = [int(t) for t in a.types.split(",") if int(t) >= 0]
         short = [FINGERS[f] for f in fams if (kind == f).sum() < a.refine_goals]
         if short:
             raise ValueError(f"families {short} drew fewer than {a.refine_goals} goals; use another --seed")
         keep = np.concatenate([np.where(kind == f)[0][: a.refine_goals] for f in fams])
-        model = refine(env, model, goals[keep], kind[keep], a.iters, a.workers, families=fams)
+        model = refine(model, goals[keep], kind[keep], a.iters, a.workers, families=fams)
         log = f"{a.types}: {a.refine_goals} goals per family, seed {a.seed}, {a.iters} iterations"
         save(a.out, {**model, "refine_log": np.append(model.get("refine_log", []), log)})
         print(f"{a.out}: refined ({log})")

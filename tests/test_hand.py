@@ -391,6 +391,6 @@ def test_hand_reach_demo_refine_recovers_a_perturbed_model(reach):
 
     bad = {**model, "W": W}
     assert success(bad) <= 0.2
-    out = refine(reach, bad, goals, kind, iters=3, workers=2, families=[1], log=lambda *_: None)
+    out = refine(bad, goals, kind, iters=3, workers=2, families=[1], log=lambda *_: None)
     assert success(out) >= 0.6
     np.testing.assert_array_equal(out["W"][[0, 2, 3]], W[[0, 2, 3]])  # other families untouched
