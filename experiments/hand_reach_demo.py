@@ -32,12 +32,11 @@ import argparse
 import os
 import time
 
-import jax
 import mujoco
 import numpy as np
 from scipy.optimize import least_squares
 
-from experiments.hand_reach_reachability import FINGERS, Kinematics, goal_types
+from experiments.hand_reach_reachability import FINGERS, Kinematics, sample_goals
 from goaljax.envs import make
 from goaljax.envs.hand import THUMB
 from goaljax.envs.physics.base import STATE_SPEC
@@ -117,16 +116,15 @@ def _init_worker():
     _HOLD = Hold(make("hand_reach", physics="native"))
 
 
-def _tips_and_jac(args):
-    """(tips, d tips / d ctrl) of the held ctrl, forward differences of ``step``."""
-    c, step = args
-    tips = _HOLD(c)[1]
+def _jac(args):
+    """d tips / d ctrl of the held ctrl ``c`` (whose tips are ``tips``), forward differences of ``step``."""
+    c, tips, step = args
     J = np.empty((tips.size, c.size))
     for j in range(c.size):
         e = np.zeros_like(c)
         e[j] = step
         J[:, j] = (_HOLD(c + e)[1] - tips) / step
-    return tips, J
+    return J
 
 
 def _tips(c):
@@ -161,11 +159,11 @@ each build their own native hand_reach env."""
             c0, d = cost(tips)
             log(f"{FINGERS[f]}: {len(g)} goals, start success {(d < 0.01).mean():.3f}, median {np.median(d) * 100:.2f} cm")
             for it in range(iters):
-                out = pool.map(_tips_and_jac, [(c, step) for c in ctrl(W[f])])
-                r = np.stack([t for t, _ in out]) - g  # (n, 15)
-                inside = ((Phi @ W[f]) > lo) & ((Phi @ W[f]) < hi)  # clipped ctrls do not move
-                Jc = np.stack([J for _, J in out]) * inside[:, None, :]  # (n, 15, 20)
-                w = np.minimum(1.0, huber / np.maximum(np.linalg.norm(r, axis=1), 1e-12))
+                raw = Phi @ W[f]
+                Jc = np.stack(pool.map(_jac, [(c, t, step) for c, t in zip(np.clip(raw, lo, hi), tips)]))
+                Jc *= ((raw > lo) & (raw < hi))[:, None, :]  # clipped ctrls do not move: (n, 15, 20)
+                r = tips - g  # (n, 15); ‖r‖ = d
+                w = np.minimum(1.0, huber / np.maximum(d, 1e-12))
                 A = np.einsum("nkc,np->nkcp", Jc, Phi).reshape(len(g) * 15, -1) * np.repeat(np.sqrt(w), 15)[:, None]
                 b = (r * np.sqrt(w)[:, None]).reshape(-1)
                 H, grad = A.T @ A, A.T @ b
@@ -174,7 +172,7 @@ each build their own native hand_reach env."""
                     trial = np.array(pool.map(_tips, list(ctrl(W[f] + dW))))
                     c1, d1 = cost(trial)
                     if c1 < c0:
-                        W[f], c0, d, mu = W[f] + dW, c1, d1, mu / 3
+                        W[f], tips, c0, d, mu = W[f] + dW, trial, c1, d1, mu / 3
                         break
                     mu *= 10
                 log(f"  iter {it + 1}: success {(d < 0.01).mean():.3f}, median {np.median(d) * 100:.2f} cm, damping {mu:.1e}")
@@ -209,12 +207,10 @@ def main(argv=None) -> int:
             raise SystemExit(f"--refine: no model at --out {a.out} (make one with --fit)")
         with np.load(a.out) as z:
             model = dict(z)
-        keys = jax.random.split(jax.random.PRNGKey(a.seed), 6 * a.refine_goals)
-        goals = np.asarray(jax.vmap(env._sample_goal)(keys), np.float64)
-        kind = goal_types(env, goals)
+        goals, kind = sample_goals(env, a.seed, 6 * a.refine_goals)
         short = [FINGERS[f] for f in fams if (kind == f).sum() < a.refine_goals]
         if short:
-            raise ValueError(f"families {short} drew fewer than {a.refine_goals} goals; use another --seed")
+            raise SystemExit(f"--refine: families {short} drew fewer than {a.refine_goals} goals; use another --seed")
         keep = np.concatenate([np.where(kind == f)[0][: a.refine_goals] for f in fams])
         model = refine(model, goals[keep], kind[keep], a.iters, a.workers, families=fams)
         log = f"{a.types}: {a.refine_goals} goals per family, seed {a.seed}, {a.iters} iterations"
@@ -229,9 +225,7 @@ def main(argv=None) -> int:
         return 0
     kin, hold = Kinematics(env), Hold(env)
     want = [int(t) for t in a.types.split(",")]
-    keys = jax.random.split(jax.random.PRNGKey(a.seed), 40 * a.goals_per_type)
-    goals = np.asarray(jax.vmap(env._sample_goal)(keys), np.float64)
-    kind = goal_types(env, goals)
+    goals, kind = sample_goals(env, a.seed, 40 * a.goals_per_type)
     rows = {k: [] for k in SAMPLES}
     t0 = time.time()
     for f in want:

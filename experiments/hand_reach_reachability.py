@@ -68,6 +68,12 @@ def goal_types(env, goals):
     return np.asarray(jax.vmap(reach_goal_family, (0, None))(jnp.asarray(goals, jnp.float32), env.initial_goal))
 
 
+def sample_goals(env, seed: int, n: int):
+    """(goals (n, 15) float64, their families) of ``n`` env resets' goal draws from ``seed``."""
+    goals = np.asarray(jax.vmap(env._sample_goal)(jax.random.split(jax.random.PRNGKey(seed), n)), np.float64)
+    return goals, goal_types(env, goals)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--goals", type=int, default=400)
@@ -76,9 +82,7 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     env = make("hand_reach")
     kin = Kinematics(env)
-    keys = jax.random.split(jax.random.PRNGKey(a.seed), a.goals)
-    goals = np.asarray(jax.vmap(env._sample_goal)(keys), np.float64)
-    kind = goal_types(env, goals)
+    goals, kind = sample_goals(env, a.seed, a.goals)
     rng = np.random.default_rng(a.seed)
     warm: dict[int, np.ndarray] = {}
     res: dict[int, list] = {f: [] for f in range(4)}

@@ -372,12 +372,11 @@ def test_hand_reach_demo_refine_recovers_a_perturbed_model(reach):
     iterations bring most goals back under 1 cm. A wrongly assembled Jacobian (J_c ⊗ φ)
     gives steps that do not lower the cost, which refine rejects, so the model would stay put."""
     from experiments.hand_reach_demo import Hold, refine
-    from experiments.hand_reach_reachability import goal_types
+    from experiments.hand_reach_reachability import sample_goals
     from goaljax.envs.scripted import HAND_REACH_DEMO, hand_reach_features
 
     model = dict(np.load(HAND_REACH_DEMO))
-    goals = np.asarray(jax.vmap(reach._sample_goal)(jax.random.split(jax.random.PRNGKey(8), 64)), np.float64)
-    kind = goal_types(reach, goals)
+    goals, kind = sample_goals(reach, 8, 64)
     sel = np.where(kind == 1)[0][:6]
     goals, kind = goals[sel], kind[sel]
     W = model["W"].copy()
