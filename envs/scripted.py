@@ -94,13 +94,18 @@ HAND_REACH_JITTER = 0.005  # m: the meeting point's N(0, σ²) jitter (reach.py)
 
 
 def hand_reach_features(delta, degree: int):
-    """[1, δ/σ, and for degree 2 the 6 products (δ/σ)_i (δ/σ)_j, i ≤ j] of a thumb-goal offset
-    δ (…, 3); NumPy or JAX arrays alike."""
+    """[1, δ/σ, for degree ≥ 2 the 6 products (δ/σ)_i (δ/σ)_j (i ≤ j), for degree 3 the 10
+    products (δ/σ)_i (δ/σ)_j (δ/σ)_k (i ≤ j ≤ k)] of a thumb-goal offset δ (…, 3); NumPy or
+    JAX arrays alike. Each degree appends columns, so a lower-degree model is the
+    higher-degree one with zero rows for the new terms."""
     xp = np if isinstance(delta, np.ndarray) else jnp
     d = delta / HAND_REACH_JITTER
     cols = [xp.ones(d.shape[:-1] + (1,), d.dtype), d]
     if degree >= 2:
         cols.append(xp.stack([d[..., i] * d[..., j] for i in range(3) for j in range(i, 3)], -1))
+    if degree >= 3:
+        cols.append(xp.stack([d[..., i] * d[..., j] * d[..., k] for i in range(3) for j in range(i, 3)
+                              for k in range(j, 3)], -1))
     return xp.concatenate(cols, -1)
 
 

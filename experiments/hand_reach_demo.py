@@ -9,7 +9,7 @@ fingertips closest to the goal: start from the coupled-IK pose of
 ``hand_reach_reachability`` (a few joint-space servo corrections, since the finger servos'
 gain of 1 N·m/rad leaves a large steady-state error), then a least-squares search over the
 20 ctrls on the simulated outcome. Per family it fits ctrl as a polynomial (``--degree``
-1 or 2) of the thumb goal's offset from the family mean;
+1, 2 or 3) of the thumb goal's offset from the family mean;
 the result is ``envs/hand_reach_demo.npz`` (model and samples), read by
 ``envs.scripted.hand_reach``. ``--refine`` then tunes that polynomial's coefficients on the
 objective itself: Levenberg–Marquardt on the fingertip error of the held ctrl the
@@ -17,8 +17,8 @@ polynomial gives, over fresh goals per family (a fit to per-goal solutions avera
 solutions of a redundant 20-ctrl / 15-coordinate problem that need not agree).
 
     python -m experiments.hand_reach_demo [--goals_per_type 12] [--types=-1,0,1,2,3] [--out F]
-    python -m experiments.hand_reach_demo --fit A.npz B.npz ... [--degree 1|2]
-    python -m experiments.hand_reach_demo --refine [--types=0,1,2,3] [--refine_goals 100] [--iters 8] [--seed S]
+    python -m experiments.hand_reach_demo --fit A.npz B.npz ... [--degree 1|2|3]
+    python -m experiments.hand_reach_demo --refine [--types=0,1,2,3] [--refine_goals 100] [--iters 8] [--seed S] [--degree D]
 
 Types: -1 all-back-to-initial, 0-3 thumb meets ff/mf/rf/lf. Runs over other ``--types`` or
 another ``--seed`` can go in parallel (``--out`` each its own file; each is saved after
@@ -86,11 +86,11 @@ SAMPLES = ("finger", "goal", "ctrl", "dist")
 
 def fit(env, s: dict, degree: int = 1, max_dist: float = 0.012) -> dict:
     """Per family f (0-3): ctrl ≈ features(thumb goal − ref[f]) @ W[f] (a polynomial of
-    ``degree`` 1 or 2, ``envs.scripted.hand_reach_features``) by least squares over its
+    ``degree`` 1, 2 or 3, ``envs.scripted.hand_reach_features``) by least squares over its
     samples within ``max_dist`` of their goal (the unreachable ones would bend the fit);
     ``c_init``, the all-back-to-initial ctrl. Plus the constants the controller needs."""
-    if degree not in (1, 2):
-        raise ValueError(f"degree must be 1 or 2, got {degree}")
+    if degree not in (1, 2, 3):
+        raise ValueError(f"degree must be 1, 2 or 3, got {degree}")
     m = env.mj_model
     lo, hi = m.actuator_ctrlrange.T
     need = 2 * hand_reach_features(np.zeros(3), degree).size  # samples per family: twice the coefficients
@@ -109,6 +109,18 @@ def fit(env, s: dict, degree: int = 1, max_dist: float = 0.012) -> dict:
         raise ValueError("no all-back-to-initial sample (run with --types=-1,...)")
     return dict(W=np.array(W), ref=np.array(ref), degree=np.asarray(degree), c_init=init[0],
                 initial_goal=np.asarray(env.initial_goal), ctrl_lo=lo, ctrl_hi=hi)
+
+
+def lift(model: dict, degree: int) -> dict:
+    """The same controller as a polynomial of higher ``degree``: the new terms' coefficients
+    are zero (``hand_reach_features`` appends them), so refine starts where the model is."""
+    have = int(model["degree"])
+    if degree < have:
+        raise ValueError(f"cannot lower a degree-{have} model to degree {degree}")
+    p = hand_reach_features(np.zeros(3), degree).size
+    W = np.zeros(model["W"].shape[:1] + (p,) + model["W"].shape[2:], model["W"].dtype)
+    W[:, : model["W"].shape[1]] = model["W"]
+    return {**model, "W": W, "degree": np.asarray(degree)}
 
 
 def _init_worker():
@@ -192,7 +204,8 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=11)
     p.add_argument("--out", default=OUT)
     p.add_argument("--fit", nargs="+", default=None, metavar="NPZ", help="join the samples of sampling runs and fit the model")
-    p.add_argument("--degree", type=int, default=1, choices=(1, 2), help="--fit: polynomial degree in the thumb goal")
+    p.add_argument("--degree", type=int, default=None, choices=(1, 2, 3),
+                   help="polynomial degree in the thumb goal: --fit's (default 1); --refine lifts the model to it first (default: keep)")
     p.add_argument("--refine", action="store_true", help="tune the model in --out on fresh goals (Levenberg–Marquardt)")
     p.add_argument("--refine_goals", type=int, default=100, help="--refine: goals per family")
     p.add_argument("--iters", type=int, default=8, help="--refine: iterations per family")
@@ -207,20 +220,24 @@ def main(argv=None) -> int:
             raise SystemExit(f"--refine: no model at --out {a.out} (make one with --fit)")
         with np.load(a.out) as z:
             model = dict(z)
+        if a.degree is not None and a.degree < int(model["degree"]):
+            raise SystemExit(f"--refine: --degree {a.degree} is below the model's {int(model['degree'])}; accepted: {int(model['degree'])}-3")
+        if a.degree is not None:
+            model = lift(model, a.degree)
         goals, kind = sample_goals(env, a.seed, 6 * a.refine_goals)
         short = [FINGERS[f] for f in fams if (kind == f).sum() < a.refine_goals]
         if short:
             raise SystemExit(f"--refine: families {short} drew fewer than {a.refine_goals} goals; use another --seed")
         keep = np.concatenate([np.where(kind == f)[0][: a.refine_goals] for f in fams])
         model = refine(model, goals[keep], kind[keep], a.iters, a.workers, families=fams)
-        log = f"{a.types}: {a.refine_goals} goals per family, seed {a.seed}, {a.iters} iterations"
+        log = f"{a.types}: {a.refine_goals} goals per family, seed {a.seed}, {a.iters} iterations, degree {int(model['degree'])}"
         save(a.out, {**model, "refine_log": np.append(model.get("refine_log", []), log)})
         print(f"{a.out}: refined ({log})")
         return 0
     if a.fit:
         parts = [np.load(f) for f in a.fit]
         samples = {k: np.concatenate([q[k] for q in parts]) for k in SAMPLES}
-        np.savez(a.out, **fit(env, samples, a.degree), **{"sample_" + k: v for k, v in samples.items()})
+        np.savez(a.out, **fit(env, samples, a.degree or 1), **{"sample_" + k: v for k, v in samples.items()})
         print(f"{a.out}: model fitted on {len(samples['finger'])} goals from {len(parts)} files")
         return 0
     kin, hold = Kinematics(env), Hold(env)

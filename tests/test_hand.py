@@ -317,7 +317,8 @@ def test_hand_reach_scripted_matches_numpy_and_solves_ring_goals(reach):
             ctrl = M["c_init"]
         else:
             d = (goal.reshape(5, 3)[4] - M["ref"][f]) / 0.005
-            feats = [1.0, *d] + ([d[i] * d[j] for i in range(3) for j in range(i, 3)] if M["degree"] == 2 else [])
+            feats = [1.0, *d] + ([d[i] * d[j] for i in range(3) for j in range(i, 3)] if M["degree"] >= 2 else []) \
+                + ([d[i] * d[j] * d[k] for i in range(3) for j in range(i, 3) for k in range(j, 3)] if M["degree"] == 3 else [])
             ctrl = np.asarray(feats) @ M["W"][f]
         ref[i] = np.clip((ctrl - (M["ctrl_hi"] + M["ctrl_lo"]) / 2) / ((M["ctrl_hi"] - M["ctrl_lo"]) / 2), -1, 1)
     np.testing.assert_allclose(act, ref, atol=1e-5)
@@ -330,6 +331,40 @@ def test_hand_reach_scripted_matches_numpy_and_solves_ring_goals(reach):
     ok = np.asarray(s.success) > 0
     assert ok.mean() >= 0.4, ok.mean()
     assert ok[kind == 2].any() and ok[kind == -1].all(), (kind, ok)
+
+
+def test_hand_reach_features_and_lift():
+    """Degree-3 features of a hand-computed offset; lifting a model to a higher degree gives
+    the same ctrl for any goal (zero rows for the appended terms) and refuses to lower it."""
+    from experiments.hand_reach_demo import lift
+    from goaljax.envs.scripted import HAND_REACH_JITTER, hand_reach_features
+
+    phi = hand_reach_features(np.array([1.0, 2.0, -1.0]) * HAND_REACH_JITTER, 3)
+    np.testing.assert_allclose(phi, [1, 1, 2, -1, 1, 2, -1, 4, -2, 1,
+                                     1, 2, -1, 4, -2, 1, 8, -4, 2, -1], atol=1e-12)
+    rng = np.random.default_rng(1)
+    model = {"W": rng.normal(size=(4, 10, 20)), "degree": np.asarray(2), "ref": np.zeros((4, 3))}
+    up = lift(model, 3)
+    assert up["W"].shape == (4, 20, 20) and int(up["degree"]) == 3
+    delta = rng.normal(scale=0.01, size=(7, 3))
+    for f in range(4):
+        np.testing.assert_allclose(hand_reach_features(delta, 3) @ up["W"][f], hand_reach_features(delta, 2) @ model["W"][f])
+    with pytest.raises(ValueError, match="cannot lower a degree-3 model to degree 2"):
+        lift(up, 2)
+
+
+def test_hand_reach_demo_refine_rejects_bad_options_before_any_work(tmp_path):
+    from experiments.hand_reach_demo import main
+    from goaljax.envs.scripted import HAND_REACH_DEMO
+
+    with pytest.raises(SystemExit, match="--types must list finger families among 0,1,2,3"):
+        main(["--refine", "--types=5", "--out", HAND_REACH_DEMO])
+    with pytest.raises(SystemExit, match="no model at --out"):
+        main(["--refine", "--out", str(tmp_path / "none.npz")])
+    have = int(np.load(HAND_REACH_DEMO)["degree"])
+    if have > 1:
+        with pytest.raises(SystemExit, match=f"--degree 1 is below the model's {have}"):
+            main(["--refine", "--degree", "1", "--out", HAND_REACH_DEMO])
 
 
 @pytest.mark.timeout(120)
