@@ -33,6 +33,9 @@ class DDPGConfig:
     layers: int = _f(3, "hidden layers; weight layers = layers + 1 (paper: 4 weight layers)")
     actor_lr: float = _f(1e-3, "Adam learning rate of the actor (pi_lr)")
     critic_lr: float = _f(1e-3, "Adam learning rate of the critic (Q_lr)")
+    lr_decay_steps: int = _f(0, "env steps per seed over which both learning rates fall linearly to "
+                                "--lr_final times their value, then stay there (0: constant rates)")
+    lr_final: float = _f(0.1, "with --lr_decay_steps: the learning rates' final fraction, in (0, 1]")
     batch_size: int = _f(256, "minibatch size of each DDPG update")
     n_batches: int = _f(40, "DDPG updates per iteration: with num_envs=8 and H=50 that is "
                             "40 updates per 400 env steps (baselines: 40 per cycle)")
@@ -200,7 +203,7 @@ def validate(cfg: Config) -> None:
         if v <= 0:
             raise ConfigError(f"--{k} must be positive, got {v}")
     nonneg = {"n_batches": d.n_batches, "replay_k": d.replay_k, "num_threads": e.num_threads,
-              "action_l2": d.action_l2, "seed": r.seed, "keep_best": r.keep_best}
+              "action_l2": d.action_l2, "seed": r.seed, "keep_best": r.keep_best, "lr_decay_steps": d.lr_decay_steps}
     for k, v in nonneg.items():
         if v < 0:
             raise ConfigError(f"--{k} must be >= 0, got {v}")
@@ -210,6 +213,8 @@ def validate(cfg: Config) -> None:
     for k in ("polyak", "random_eps"):
         if not 0 <= getattr(d, k) <= 1:
             raise ConfigError(f"--{k} must be in [0, 1], got {getattr(d, k)}")
+    if not 0 < d.lr_final <= 1:
+        raise ConfigError(f"--lr_final must be in (0, 1], got {d.lr_final}")
     if d.noise_eps < 0:
         raise ConfigError(f"--noise_eps must be >= 0, got {d.noise_eps}")
     stop_threshold(r)  # raises on a bad --stop_success

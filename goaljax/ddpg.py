@@ -39,9 +39,15 @@ class Nets(NamedTuple):
     critic_tx: optax.GradientTransformation
 
 
-def make_nets(action_size: int, hidden: int, layers: int, actor_lr: float, critic_lr: float) -> Nets:
+def make_nets(action_size: int, hidden: int, layers: int, actor_lr: float, critic_lr: float,
+              decay_updates: int = 0, lr_final: float = 1.0) -> Nets:
+    """Actor, critic and their Adam optimizers; with ``decay_updates`` > 0 each learning rate
+    falls linearly to ``lr_final`` times its value over that many updates, then stays."""
+    def lr(v):
+        return optax.linear_schedule(v, v * lr_final, decay_updates) if decay_updates > 0 else v
+
     return Nets(Actor(hidden, layers, action_size), Critic(hidden, layers),
-                optax.adam(actor_lr), optax.adam(critic_lr))
+                optax.adam(lr(actor_lr)), optax.adam(lr(critic_lr)))
 
 
 def init_params(nets: Nets, key, obs_size: int, goal_size: int, action_size: int) -> Params:

@@ -14,6 +14,7 @@ top-level functions of the trainer; GoAL's stages slot in between ``collect`` an
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any, Callable, Optional
 
 import jax
@@ -187,5 +188,7 @@ def make_trainer(cfg: Config, env, extra_actor_loss=None) -> Trainer:
     d = cfg.ddpg
     gamma = d.gamma if d.gamma is not None else 1.0 - 1.0 / env.episode_length
     future_p = 1.0 - 1.0 / (1.0 + d.replay_k) if cfg.run.algo != "ddpg" else 0.0  # HER in her/goal/ddpg_demo
-    nets = ddpg.make_nets(env.action_size, d.hidden, d.layers, d.actor_lr, d.critic_lr)
+    # --lr_decay_steps counts env steps per seed; each iteration (num_envs episodes) makes n_batches updates
+    decay = math.ceil(d.lr_decay_steps / (cfg.env.num_envs * env.episode_length)) * d.n_batches
+    nets = ddpg.make_nets(env.action_size, d.hidden, d.layers, d.actor_lr, d.critic_lr, decay, d.lr_final)
     return Trainer(cfg, env, nets, gamma, future_p, extra_actor_loss)

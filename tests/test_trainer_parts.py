@@ -124,3 +124,41 @@ def test_polyak():
     q = ddpg.polyak_update(p, 0.95)
     for t, old, m in zip(jax.tree.leaves(q.target_actor), jax.tree.leaves(p.target_actor), jax.tree.leaves(p.actor)):
         np.testing.assert_allclose(t, 0.95 * old + 0.05 * m, rtol=1e-6)
+
+
+def test_lr_decay_schedules_both_adam_rates():
+    """--lr_decay_steps: with constant gradients Adam's step is ~lr, so the k-th update's size
+    reads the schedule: lr at 0, falling linearly to lr_final·lr at the last decay update
+    (env steps / (num_envs·H) iterations × n_batches), then flat. 0 keeps the rates constant."""
+    from goaljax.cli import parse
+    from goaljax.trainer import make_trainer
+
+    env = make("point2d")
+    H = env.episode_length
+    cfg, _ = parse(["--task", "point2d", "--num_envs", "2", "--n_batches", "4", "--actor_lr", "1e-3",
+                    "--critic_lr", "2e-3", "--lr_decay_steps", str(3 * 2 * H), "--lr_final", "0.1"])
+    tr = make_trainer(cfg, env)  # 3 iterations × 4 updates = 12 decay updates
+
+    def steps(tx, lr, n=16):
+        x = {"w": jnp.zeros(3)}
+        s, out = tx.init(x), []
+        for _ in range(n):
+            u, s = tx.update({"w": jnp.ones(3)}, s, x)
+            out.append(-float(u["w"][0]))
+        return np.array(out) / lr
+
+    want = np.interp(np.arange(16), [0, 12], [1.0, 0.1])
+    np.testing.assert_allclose(steps(tr.nets.actor_tx, 1e-3), want, rtol=1e-4)
+    np.testing.assert_allclose(steps(tr.nets.critic_tx, 2e-3), want, rtol=1e-4)
+    flat, _ = parse(["--task", "point2d", "--num_envs", "2"])
+    np.testing.assert_allclose(steps(make_trainer(flat, env).nets.actor_tx, 1e-3), 1.0, rtol=1e-4)
+
+
+@pytest.mark.parametrize("flag,value", [("lr_final", "0"), ("lr_final", "1.5"), ("lr_decay_steps", "-1")])
+def test_lr_decay_bad_values_are_one_line_errors(flag, value):
+    from goaljax.cli import parse
+    from goaljax.config import ConfigError, validate
+
+    cfg, _ = parse(["--task", "point2d", f"--{flag}", value])
+    with pytest.raises(ConfigError, match=f"--{flag} must be"):
+        validate(cfg)
