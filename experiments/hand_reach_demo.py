@@ -220,9 +220,10 @@ def main(argv=None) -> int:
             raise SystemExit(f"--refine: no model at --out {a.out} (make one with --fit)")
         with np.load(a.out) as z:
             model = dict(z)
-        if a.degree is not None and a.degree < int(model["degree"]):
-            raise SystemExit(f"--refine: --degree {a.degree} is below the model's {int(model['degree'])}; accepted: {int(model['degree'])}-3")
         if a.degree is not None:
+            have = int(model["degree"])
+            if a.degree < have:
+                raise SystemExit(f"--refine: --degree {a.degree} is below the model's {have}; accepted: {have}-3")
             model = lift(model, a.degree)
         goals, kind = sample_goals(env, a.seed, 6 * a.refine_goals)
         short = [FINGERS[f] for f in fams if (kind == f).sum() < a.refine_goals]
