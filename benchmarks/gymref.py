@@ -2,7 +2,7 @@
 
 gymnasium-robotics 1.4.2's joint helpers (utils/mujoco_utils.py:142,167,192,213) assert
 ``joint_type in (mjJNT_HINGE, mjJNT_SLIDE)`` with a numpy int; mujoco 4's enum does not
-compare equal to it that way round, so every env fails at setup (REFERENCE.md §0).
+compare equal to it that way round, so every env fails at setup (docs/envs.md, "The reference").
 ``patch()`` rebinds those four helpers with the same logic on ``int(joint_type)``; no
 installed file is touched and the library never imports this module.
 """

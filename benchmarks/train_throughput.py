@@ -106,7 +106,7 @@ def main(argv=None):
 
 def goal_stages(a):
     from goaljax.config import GoalConfig
-    from goaljax.train import build_trainer
+    from goaljax.algos import build_trainer
 
     cfg = Config(EnvConfig(task=a.task, num_envs=a.num_envs),
                  DDPGConfig(batch_size=a.batch_size, n_batches=a.n_batches, buffer_episodes=2000),

@@ -6,23 +6,101 @@ right choice on CPU), ``"mjx"`` (pure JAX; the right choice on GPU/TPU) or ``"au
 native only) or ``"pruned"`` (the fast variant both backends run); ``None`` picks
 reference where the backend can run it, else pruned. ``env.physics`` and
 ``env.model`` record what was chosen.
+
+Tasks live in a registry (``TASKS``, ``register``): each names its builder, family,
+episode length and per-task defaults, so a new task needs no edit here.
 """
 
 from __future__ import annotations
+
+import dataclasses
+from typing import Callable
 
 import jax
 
 from goaljax.envs.base import GoalEnv, State
 
-_FETCH = ("fetch_reach", "fetch_push", "fetch_pick_place", "fetch_slide")
-_HAND = ("hand_reach", "hand_block", "hand_egg", "hand_pen")
-_ANALYTIC = ("point2d",)
 PHYSICS = ("auto", "mjx", "native")
 MODELS = ("reference", "pruned")
 
 
+@dataclasses.dataclass(frozen=True)
+class Task:
+    """One registered task: how to build it and what a trainer needs before building it.
+
+    ``build(backend_cls, model, **kw) -> GoalEnv``; ``family`` groups tasks that share
+    per-task defaults (``defaults``: config fields, read by ``goaljax.config``)."""
+
+    name: str
+    family: str  # "fetch" | "hand" | "point2d"
+    episode_length: int
+    build: Callable[..., GoalEnv]
+    physical: bool = True  # False: analytic (no physics backend, no model)
+    defaults: dict = dataclasses.field(default_factory=dict)
+
+
+TASKS: dict[str, Task] = {}
+
+# paper Sec. 5.1: query budget 20 on Fetch, 50 on the hand; 128 / 400 passive demos
+FETCH_DEFAULTS = {"query_budget": 20, "num_demos": 128}
+HAND_DEFAULTS = {"query_budget": 50, "num_demos": 400}
+
+
+def register(task: Task) -> Task:
+    """Add a task to ``make`` and ``list_tasks`` (a user's own task, too)."""
+    if task.name in TASKS:
+        raise ValueError(f"task {task.name!r} is already registered")
+    TASKS[task.name] = task
+    return task
+
+
+def _fetch(name):
+    def build(cls, model, **kw):
+        from goaljax.envs.fetch import FetchEnv
+
+        return FetchEnv(name, cls, model, **kw)
+
+    return build
+
+
+def _hand_reach(cls, model, **kw):
+    from goaljax.envs.hand import HandReachEnv
+
+    kw.pop("rotation_symmetric", None)
+    return HandReachEnv(cls, model, **kw)
+
+
+def _hand_manipulate(name):
+    def build(cls, model, **kw):
+        from goaljax.envs.hand import HandManipulateEnv
+
+        return HandManipulateEnv(name, cls, model, **kw)
+
+    return build
+
+
+def _point2d(cls=None, model=None, **kw):
+    from goaljax.envs.point2d import Point2D
+
+    return Point2D()
+
+
+for _n in ("fetch_reach", "fetch_push", "fetch_pick_place", "fetch_slide"):
+    register(Task(_n, "fetch", 50, _fetch(_n), defaults=FETCH_DEFAULTS))
+register(Task("hand_reach", "hand", 50, _hand_reach, defaults=HAND_DEFAULTS))
+for _n in ("hand_block", "hand_egg", "hand_pen"):
+    register(Task(_n, "hand", 100, _hand_manipulate(_n), defaults=HAND_DEFAULTS))
+register(Task("point2d", "point2d", 50, _point2d, physical=False, defaults=FETCH_DEFAULTS))
+
+
 def list_tasks() -> list[str]:
-    return list(_FETCH + _HAND + _ANALYTIC)
+    return list(TASKS)
+
+
+def task(name: str) -> Task:
+    if name not in TASKS:
+        raise ValueError(f"unknown task {name!r}; valid tasks: {', '.join(TASKS)}")
+    return TASKS[name]
 
 
 def resolve_physics(physics: str) -> str:
@@ -41,15 +119,12 @@ def make(name: str, physics: str = "auto", model: str | None = None, num_threads
     ``rotation_symmetric`` (hand_block/egg/pen): treat q and −q as the same rotation
     (the reference does not; default False reproduces it).
     """
-    if name not in list_tasks():
-        raise ValueError(f"unknown task {name!r}; valid tasks: {', '.join(list_tasks())}")
+    t = task(name)
     backend = resolve_physics(physics)
     if model is not None and model not in MODELS:
         raise ValueError(f"unknown model {model!r}; valid: {', '.join(MODELS)} (or None)")
-    if name in _ANALYTIC:
-        from goaljax.envs.point2d import Point2D
-
-        return Point2D()
+    if not t.physical:
+        return t.build()
     if model is None:
         model = "reference" if backend == "native" else "pruned"
     if backend == "mjx" and model == "reference":
@@ -65,15 +140,9 @@ def make(name: str, physics: str = "auto", model: str | None = None, num_threads
         from goaljax.envs.physics.mjx_backend import MjxBackend as cls
 
         kw = {}
-    if name in _HAND:
-        from goaljax.envs.hand import HandManipulateEnv, HandReachEnv
-
-        if name == "hand_reach":
-            return HandReachEnv(cls, model, **kw)
-        return HandManipulateEnv(name, cls, model, rotation_symmetric=rotation_symmetric, **kw)
-    from goaljax.envs.fetch import FetchEnv
-
-    return FetchEnv(name, cls, model, **kw)
+    if t.family == "hand":
+        kw["rotation_symmetric"] = rotation_symmetric
+    return t.build(cls, model, **kw)
 
 
-__all__ = ["make", "list_tasks", "GoalEnv", "State", "PHYSICS", "MODELS"]
+__all__ = ["make", "list_tasks", "task", "register", "Task", "TASKS", "GoalEnv", "State", "PHYSICS", "MODELS"]

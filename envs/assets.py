@@ -5,6 +5,7 @@ goaljax), or from the folder ``$GOALJAX_ASSETS`` names: a copy of the package's
 from __future__ import annotations
 
 import functools
+import importlib.util
 import os
 
 import mujoco
@@ -21,14 +22,15 @@ def asset_dir() -> str:
             raise FileNotFoundError(f"{ASSET_ENV}={d}: not a copy of gymnasium-robotics' envs/assets "
                                     "(needs its fetch/ and hand/ folders)")
         return d
-    try:
-        import gymnasium_robotics  # noqa: F401  (only its files are used)
-    except ImportError as e:  # pragma: no cover - a declared dependency
+    # found, not imported: importing gymnasium_robotics registers its envs and prints a
+    # reward-version warning on every run; only its files are used
+    spec = importlib.util.find_spec("gymnasium_robotics")
+    if spec is None or not spec.submodule_search_locations:
         raise ImportError(
             "goaljax loads the benchmark's MJCF models from gymnasium-robotics: "
             "pip install 'gymnasium-robotics==1.4.2'"
-        ) from e
-    return os.path.join(os.path.dirname(gymnasium_robotics.__file__), "envs", "assets")
+        )
+    return os.path.join(list(spec.submodule_search_locations)[0], "envs", "assets")
 
 
 def load_spec(relpath: str) -> mujoco.MjSpec:

@@ -49,6 +49,11 @@ class GoalEnv:
     def step(self, state: State, action: jax.Array) -> State:
         raise NotImplementedError
 
+    def reset_to(self, physics: Any, goal: jax.Array) -> State:
+        """Start an episode from a physics state (another episode's ``State.init_physics``)
+        toward ``goal``: how a demonstrator replays a failed episode (GoAL's queries)."""
+        raise NotImplementedError
+
     def goal_distance(self, achieved_goal: jax.Array, goal: jax.Array) -> jax.Array:
         return jnp.linalg.norm(achieved_goal - goal, axis=-1)
 

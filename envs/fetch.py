@@ -11,7 +11,8 @@ PickAndPlace's two position actuators get ``finger qpos + a[3]`` (ctrl_set_actio
 * PickAndPlace runs no ``mj_forward`` after stepping, so its observation reads site
   poses and Jacobians from the state *before the last substep* (with current qvel).
 * The initial state is the one left by the settling in ``_env_setup``: qvel is not
-  zero and the fingers are not pinned yet (REFERENCE.md §2.4).
+  zero and the fingers are not pinned yet (fetch_env.py:404-428 steps 10 times with
+  the mocap moved, and does not reset qvel).
 * ``initial_gripper_xpos`` (goal and object sampling centre) is the grip *site*.
 """
 

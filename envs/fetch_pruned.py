@@ -1,7 +1,7 @@
 """The ``pruned`` Fetch model: the mocap-driven gripper without the arm.
 
 Why: MJX cannot load the shipped model (mesh geoms with margins) and its CPU cost
-explodes with kinematic-chain depth; the Fetch arm is a 10-deep chain (DESIGN.md). In
+explodes with kinematic-chain depth; the Fetch arm is a 10-deep chain (docs/envs.md, "MJX on CPU"). In
 the reference, the arm is dragged by the weld between ``robot0:mocap`` and
 ``robot0:gripper_link``; here the gripper subtree (gripper link, both fingers, the
 ``robot0:grip`` site) becomes a free body pulled by the same weld, so the chain is at

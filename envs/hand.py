@@ -1,4 +1,5 @@
-"""ShadowHand goal tasks (gymnasium-robotics 1.4.2): ``hand_reach`` (HandReach-v3) so far.
+"""ShadowHand goal tasks (gymnasium-robotics 1.4.2): ``hand_reach`` (HandReach-v3) and
+``hand_block`` / ``hand_egg`` / ``hand_pen`` (HandManipulate{Block,Egg,Pen}-v1).
 
 The reference's step (file:line refer to gymnasium_robotics 1.4.2): the action is
 clipped to [−1, 1] (robot_env.py:132), mapped to the 20 position actuators with the
@@ -10,7 +11,8 @@ derived fields, i.e. the kinematics of the state *before the last substep*, whil
 joint qpos/qvel in the observation are current.
 
 Relative control (``relative_control=True``) is broken in the reference under the
-mujoco bindings (REFERENCE.md §0) and is not offered.
+mujoco bindings (hand_env.py:47-57 calls ``data.get_joint_qpos`` and
+``model.actuator_names``, which mujoco.MjData/MjModel do not have) and is not offered.
 
 Reset (robot_env.py:305-316): the state saved after ``_env_setup`` (joints set to
 DEFAULT_INITIAL_QPOS, ``mj_forward``; qvel 0, ctrl 0), then ``mj_forward``. Goal
@@ -125,9 +127,9 @@ class HandReachEnv(_HandEnv):
         self._q = np.array([qpos_adr(m, j) for j in joints])
         self._v = np.array([dof_adr(m, j) for j in joints])
         self.observation_size = 2 * len(joints) + 15  # 63
-        self._reset_ps = None
 
-    def _sample_goal(self, key):
+    def sample_goal(self, key):
+        """A HandReach goal (one example): the reference's _sample_goal."""
         k_f, k_n, k_u = jax.random.split(key, 3)
         finger = jax.random.randint(k_f, (), 0, 4)
         meeting = jnp.asarray(self.palm_xpos + np.array([0.0, -0.09, 0.05]), jnp.float32)
@@ -142,7 +144,7 @@ class HandReachEnv(_HandEnv):
 
     def reset(self, key: jax.Array) -> State:
         ps = self.backend.with_qpos_offset(self.reset_row, jnp.zeros(self.mj_model.nq, jnp.float32))
-        return self.reset_to(ps, self._sample_goal(key))
+        return self.reset_to(ps, self.sample_goal(key))
 
     def _obs(self, rd):
         """reach.py:418-428: robot qpos (24), qvel (24, rad/s), fingertip positions (15)."""

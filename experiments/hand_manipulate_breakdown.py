@@ -23,7 +23,7 @@ from goaljax import expert as ex
 from goaljax.envs import make
 from goaljax.envs.hand import MANIPULATE, ROTATION_THRESHOLD
 
-# The object settles at z 0.14-0.18 m on the palm (REFERENCE.md 3.3; the palm body's
+# The object settles at z 0.14-0.18 m on the palm (docs/envs.md; the palm body's
 # centre is at 0.14 m, the floor at -0.2 m): below 8 cm it has fallen off the hand.
 DROPPED_Z = 0.08
 

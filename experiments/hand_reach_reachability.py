@@ -70,7 +70,7 @@ def goal_types(env, goals):
 
 def sample_goals(env, seed: int, n: int):
     """(goals (n, 15) float64, their families) of ``n`` env resets' goal draws from ``seed``."""
-    goals = np.asarray(jax.vmap(env._sample_goal)(jax.random.split(jax.random.PRNGKey(seed), n)), np.float64)
+    goals = np.asarray(jax.vmap(env.sample_goal)(jax.random.split(jax.random.PRNGKey(seed), n)), np.float64)
     return goals, goal_types(env, goals)
 
 

@@ -42,7 +42,7 @@ class DDPGConfig:
     polyak: float = _f(0.95, "target networks: target <- polyak*target + (1-polyak)*main, once per iteration")
     action_l2: float = _f(1.0, "L2 penalty on the actor's (scaled) actions")
     gamma: Optional[float] = _f(None, "discount (default 1 - 1/H)")
-    replay_k: int = _f(4, "HER 'future' ratio k: relabel probability 1 - 1/(1+k) (--algo her only)")
+    replay_k: int = _f(4, "HER 'future' ratio k: relabel probability 1 - 1/(1+k) (every algo but ddpg)")
     buffer_episodes: int = _f(20_000, "replay capacity in whole episodes (1e6 transitions at H=50)")
     random_eps: Optional[float] = _f(None, "probability of a uniformly random exploration action "
                                            "(default 0.3; ddpg_demo 0.1, baselines' demo mode)")
@@ -84,9 +84,9 @@ class GoalConfig:
                                      "none (query failed episodes at random)")
     num_dropout_masks: int = _f(500, "dropout masks D for bayesian confidence (paper: 500; grid 100/500/1000)")
     dropout: float = _f(0.1, "imitator dropout probability, before every weight layer")
-    query_budget: Optional[int] = _f(None, "queries per run (default: Fetch/point2d 20, Hand 50)")
-    query_threshold: Optional[float] = _f(None, "t_qry: query when C >= t_qry (default 0: calibrated on fetch_push, "
-                                                "README; paper: Fetch 0.32/0.43, Hand 0.58/0.27)")
+    query_budget: Optional[int] = _f(None, "queries per run (default: the task's, Fetch/point2d 20, Hand 50)")
+    query_threshold: Optional[float] = _f(None, "t_qry: query when C >= t_qry (default 0, docs/goal.md; "
+                                                "paper: Fetch 0.32/0.43, Hand 0.58/0.27 on an unstated scale)")
     query_candidates: int = _f(2, "failed episodes scored per iteration (picked at random)")
     max_queries_per_iter: int = _f(1, "queries per iteration at most (highest C first)")
     score_steps: int = _f(10, "evenly spaced steps per episode whose confidence is averaged (0: all H)")
@@ -106,7 +106,8 @@ class GoalConfig:
     pgs: bool = _f(True, "prioritized goal sampling (Eq. 7)")
     demo_noise_prob: float = _f(0.0, "imperfect demonstrator: probability rho of noising an action (Sec. 5.4.4)")
     demo_noise_std: float = _f(0.03, "imperfect demonstrator: noise std sigma")
-    num_demos: Optional[int] = _f(None, "ddpg_demo: demonstrations collected up front (default Fetch 128, Hand 400)")
+    num_demos: Optional[int] = _f(None, "ddpg_demo: demonstrations collected up front (default: the task's, "
+                                         "Fetch 128, Hand 400)")
     demo_batch: int = _f(128, "ddpg_demo: demo minibatch per update (baselines demo_batch_size)")
     demo_in_batch: Optional[bool] = _f(None, "ddpg_demo: the demo rows (HER-relabeled) are part of every DDPG "
                                              "minibatch, critic included, as in baselines (default); "
@@ -141,18 +142,37 @@ class Config:
 LEGACY_GOAL = {"demo_in_batch": False}
 
 
-def with_defaults(cfg: Config) -> Config:
-    """``cfg`` with the algorithm-dependent defaults (fields left None) filled in.
+# Query threshold on OUR confidence scale (docs/goal.md, "Query threshold"): the paper's
+# values (Fetch 0.32 bayesian / 0.43 quantile, Hand 0.58 / 0.27) are on an unstated scale
+# and are selectable with --query_threshold. Measured on fetch_push, C of failed episodes
+# rises over training (~0.015 -> ~0.04) as the imitator is fine-tuned, so a fixed t_qry > 0
+# postpones queries rather than selects them: 0 for every task and confidence.
+QUERY_THRESHOLD = 0.0
 
-    DDPG+Demo follows baselines' demo mode (REFERENCE.md): random_eps = noise_eps = 0.1,
+
+def resolve_defaults(cfg: Config) -> Config:
+    """``cfg`` with every field left None filled in: the one place defaults that depend
+    on the algorithm or the task are decided, so ``config.json`` records what ran.
+
+    DDPG+Demo follows baselines' demo mode (docs/goal.md): random_eps = noise_eps = 0.1,
     the demo rows inside every minibatch, and Nair et al.'s Q-filter without a margin;
-    everything else gets baselines' HER values and GoAL's η = 0.015 (Sec. 5.4.2)."""
+    everything else gets baselines' HER values and GoAL's η = 0.015 (Sec. 5.4.2). The
+    query budget and demo count are the task's (``goaljax.envs.TASKS``, paper Sec. 5.1),
+    γ = 1 − 1/H. Idempotent."""
+    from goaljax.envs import task as task_of
+
     demo = cfg.run.algo == "ddpg_demo"
     d, g = cfg.ddpg, cfg.goal
-    d = dataclasses.replace(d, random_eps=(0.1 if demo else 0.3) if d.random_eps is None else d.random_eps,
-                            noise_eps=(0.1 if demo else 0.2) if d.noise_eps is None else d.noise_eps)
-    g = dataclasses.replace(g, q_filter_eta=("0" if demo else "0.015") if g.q_filter_eta is None else g.q_filter_eta,
-                            demo_in_batch=True if g.demo_in_batch is None else g.demo_in_batch)
+    t = task_of(cfg.env.task)
+    pick = lambda v, default: default if v is None else v
+    d = dataclasses.replace(d, random_eps=pick(d.random_eps, 0.1 if demo else 0.3),
+                            noise_eps=pick(d.noise_eps, 0.1 if demo else 0.2),
+                            gamma=pick(d.gamma, 1.0 - 1.0 / t.episode_length))
+    g = dataclasses.replace(g, q_filter_eta=pick(g.q_filter_eta, "0" if demo else "0.015"),
+                            demo_in_batch=pick(g.demo_in_batch, True),
+                            query_budget=pick(g.query_budget, t.defaults["query_budget"]),
+                            query_threshold=pick(g.query_threshold, QUERY_THRESHOLD),
+                            num_demos=pick(g.num_demos, t.defaults["num_demos"]))
     return dataclasses.replace(cfg, ddpg=d, goal=g)
 
 
@@ -180,19 +200,21 @@ def stop_threshold(r: RunConfig) -> Optional[float]:
     return number_or_off(r.stop_success, "stop_success", hi=1.0)
 
 
-def validate(cfg: Config) -> None:
+def validate(cfg: Config) -> Config:
+    """Check every setting (one-line ConfigError on the first bad one); returns ``cfg``
+    with its defaults resolved (``resolve_defaults``)."""
     from goaljax.envs import MODELS, PHYSICS, list_tasks
 
-    cfg = with_defaults(cfg)
+    if cfg.env.task not in list_tasks():
+        raise ConfigError(f"unknown task {cfg.env.task!r}; valid: {', '.join(list_tasks())}")
+    if cfg.run.algo not in ALGOS:
+        raise ConfigError(f"unknown algo {cfg.run.algo!r}; valid: {', '.join(ALGOS)}")
+    cfg = resolve_defaults(cfg)
     e, d, r = cfg.env, cfg.ddpg, cfg.run
-    if e.task not in list_tasks():
-        raise ConfigError(f"unknown task {e.task!r}; valid: {', '.join(list_tasks())}")
     if e.physics not in PHYSICS:
         raise ConfigError(f"unknown physics {e.physics!r}; valid: {', '.join(PHYSICS)}")
     if e.model is not None and e.model not in MODELS:
         raise ConfigError(f"unknown model {e.model!r}; valid: {', '.join(MODELS)}")
-    if r.algo not in ALGOS:
-        raise ConfigError(f"unknown algo {r.algo!r}; valid: {', '.join(ALGOS)}")
     positive = {
         "num_envs": e.num_envs, "total_env_steps": r.total_env_steps, "num_seeds": r.num_seeds,
         "eval_every": r.eval_every, "eval_episodes": r.eval_episodes, "checkpoint_every": r.checkpoint_every,
@@ -220,9 +242,10 @@ def validate(cfg: Config) -> None:
     stop_threshold(r)  # raises on a bad --stop_success
     if r.time_limit is not None and not r.time_limit > 0:
         raise ConfigError(f"--time_limit must be positive (seconds), got {r.time_limit}")
-    if d.gamma is not None and not 0 < d.gamma < 1:
+    if not 0 < d.gamma < 1:
         raise ConfigError(f"--gamma must be in (0, 1), got {d.gamma}")
     validate_goal(cfg)
+    return cfg
 
 
 def validate_goal(cfg: Config) -> None:
@@ -238,12 +261,9 @@ def validate_goal(cfg: Config) -> None:
             raise ConfigError(f"--{k} must be positive, got {v}")
     nonneg = {"score_steps": g.score_steps, "imitator_epochs": g.imitator_epochs,
               "imitator_steps": g.imitator_steps, "lambda2": g.lambda2, "demo_noise_std": g.demo_noise_std,
-              "bc_weight": g.bc_weight, "goal_demo_rows": g.goal_demo_rows}
-    if g.query_budget is not None:
-        nonneg["query_budget"] = g.query_budget
-    if g.num_demos is not None:
-        if g.num_demos <= 0:
-            raise ConfigError(f"--num_demos must be positive, got {g.num_demos}")
+              "bc_weight": g.bc_weight, "goal_demo_rows": g.goal_demo_rows, "query_budget": g.query_budget}
+    if g.num_demos <= 0:
+        raise ConfigError(f"--num_demos must be positive, got {g.num_demos}")
     for k, v in nonneg.items():
         if v < 0:
             raise ConfigError(f"--{k} must be >= 0, got {v}")

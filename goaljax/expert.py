@@ -30,10 +30,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from goaljax import rundir
+from goaljax.rundir import MANIFEST, PARAMS, POLICY_KEYS, read_params, save
+
 EXPERT_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "experts")
-MANIFEST = "manifest.json"
-PARAMS = "params"
-SAVING = (".tmp", ".old")  # suffixes of save()'s in-between folders (left behind if a save is killed)
 SCRIPTED = "scripted"
 SCRIPTED_TASKS = ("point2d", "fetch_reach", "fetch_push", "fetch_pick_place", "fetch_slide", "hand_reach")
 
@@ -115,7 +115,7 @@ def load(task: str, path: str | None = None, env=None) -> Expert:
     params_dir = os.path.join(os.path.abspath(d), PARAMS)
     try:
         params = jax.tree.map(jnp.asarray, read_params(params_dir))
-        for k in ("o_mean", "o_std", "g_mean", "g_std", "actor"):
+        for k in POLICY_KEYS:
             params[k]
     except Exception as e:  # noqa: BLE001 - any orbax/IO failure is one line
         msg = (str(e).splitlines() or [""])[0][:160]
@@ -226,30 +226,21 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
     policy snapshot of the run's best evaluations (``best/``) on the same selection goals,
     and per seed two weight averages (``average_params``): of its kept checkpoints, and of
     all its candidates. Returns the manifest."""
-    import orbax.checkpoint as ocp
+    from goaljax.config import Config, resolve_defaults
+    from goaljax.envs import MODELS, PHYSICS, make
 
-    from goaljax.config import Config, with_defaults
-    from goaljax.envs import make
-    from goaljax.train import BEST, CKPT, CONFIG, build_trainer, policy_params, snapshot_name, snapshots
-
-    cfg_path = os.path.join(run_dir, CONFIG)
-    if not os.path.isfile(cfg_path):
-        raise ExpertError(f"{run_dir}: no {CONFIG} (not a goaljax run directory)")
-    raw = json.load(open(cfg_path))
-    cfg = with_defaults(Config.from_dict({k: raw[k] for k in ("env", "ddpg", "run", "goal") if k in raw}))
+    if not os.path.isfile(os.path.join(run_dir, rundir.CONFIG)):
+        raise ExpertError(f"{run_dir}: no {rundir.CONFIG} (not a goaljax run directory)")
+    raw = rundir.read_config(run_dir)
+    cfg = resolve_defaults(Config.from_dict({k: raw[k] for k in ("env", "ddpg", "run", "goal") if k in raw}))
     task, resolved = cfg.env.task, raw.get("resolved", {})
-    from goaljax.envs import MODELS, PHYSICS
-
     physics = resolved.get("physics") if resolved.get("physics") in PHYSICS else cfg.env.physics
     model = resolved.get("model") if resolved.get("model") in MODELS else cfg.env.model
     env = make(task, physics, model=model)  # the backend and model it trained on
-    tr = build_trainer(cfg, env)  # a goal / ddpg_demo run's carry wraps the DDPG one (its demonstrator must resolve)
     seeds = list(range(cfg.run.seed, cfg.run.seed + cfg.run.num_seeds))
-    keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
-    mngr = ocp.CheckpointManager(os.path.abspath(os.path.join(run_dir, CKPT)))
-    steps = list(mngr.all_steps())
+    steps = rundir.checkpoint_steps(run_dir)
     if not steps:
-        raise ExpertError(f"{run_dir}: no checkpoint in {os.path.join(run_dir, CKPT)}")
+        raise ExpertError(f"{run_dir}: no checkpoint in {os.path.join(run_dir, rundir.CKPT)}")
     if step == "best":
         candidates = sorted(steps)
     elif step is None:
@@ -260,7 +251,6 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
         raise ExpertError(f"{run_dir}: no checkpoint {step} (kept: {sorted(steps)})")
     if seed is not None and seed not in seeds:
         raise ExpertError(f"{run_dir}: seed {seed} not in the run (seeds {seeds})")
-    abstract = jax.eval_shape(jax.vmap(tr.init), keys)
     d = cfg.ddpg
     mk = lambda p: Expert(task, p, d.hidden, d.layers, env.action_size, d.clip_obs, d.norm_clip, {}, out)
     rate_of = scorer(env, mk(None))  # one compile for every candidate
@@ -276,16 +266,13 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
 
     snaps = []  # (seed, chunk) of the best/ snapshots to score, with --step best only
     if step == "best":
-        for s_, have in sorted(snapshots(run_dir).items()):
+        for s_, have in sorted(rundir.snapshots(run_dir).items()):
             if s_ in seeds and seed in (None, s_):
                 snaps += [(s_, c) for _, c in sorted(have, key=lambda t: t[1])]
     score = seed is None or len(candidates) + len(snaps) > 1
     ckpt_chunks: dict = {}  # seed index -> chunks of the checkpoints scored
     for st in candidates:  # each checkpoint's seeds on the same selection goals
-        restored = mngr.restore(st, args=ocp.args.Composite(
-            carry=ocp.args.StandardRestore(abstract), host=ocp.args.JsonRestore()))
-        carry, host_st = restored["carry"], restored["host"]
-        params_st = policy_params(carry)  # (seeds, ...) leaves
+        params_st, host_st = rundir.restore_policy(run_dir, st)  # (seeds, ...) leaves; no replay buffer
         for i, s_ in enumerate(seeds):
             if seed is not None and s_ != seed:
                 continue
@@ -294,15 +281,13 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
             consider(f"checkpoint {st} seed {s_}",
                      rate_of(p_, select_episodes, 10_000 + i) if score else None,
                      st, i, p_, host_st)
-        del carry
-    mngr.close()
-    for s_, c in snaps:  # the best evaluations' policies (goaljax.train.snapshot_if_best)
-        sd = os.path.join(os.path.abspath(run_dir), BEST, snapshot_name(s_, c))
+    for s_, c in snaps:  # the best evaluations' policies (rundir.snapshot_if_best)
+        sd = os.path.join(os.path.abspath(run_dir), rundir.BEST, rundir.snapshot_name(s_, c))
         info = json.load(open(os.path.join(sd, MANIFEST)))
         p_ = read_params(os.path.join(sd, PARAMS))
         i = seeds.index(s_)
         consider(f"snapshot {c} seed {s_} (eval {info['eval_success']:.2f})",
-                 rate_of(p_, select_episodes, 10_000 + i), f"best/{snapshot_name(s_, c)}",
+                 rate_of(p_, select_episodes, 10_000 + i), f"{rundir.BEST}/{rundir.snapshot_name(s_, c)}",
                  i, p_, {"chunk": c, "wall_s": info["wall_s"]})
     if step == "best":  # weight averages of each seed's policies, scored like any candidate
         for i in sorted(pool):
@@ -363,39 +348,6 @@ def average_params(trees: list) -> dict:
     the policies it averages; members of one run share their initialization and path."""
     return jax.tree.map(lambda *xs: np.mean(np.stack([np.asarray(x, np.float64) for x in xs]), 0)
                         .astype(np.asarray(xs[0]).dtype), *trees)
-
-
-def read_params(path: str) -> dict:
-    """The parameter tree saved by ``save`` (as host arrays)."""
-    import orbax.checkpoint as ocp
-
-    with ocp.StandardCheckpointer() as ck:
-        return jax.tree.map(np.asarray, ck.restore(os.path.abspath(path)))
-
-
-def save(out: str, params, manifest: dict) -> None:
-    """Write an expert directory atomically (into ``out.tmp``, then renamed over ``out``)."""
-    import shutil
-
-    import orbax.checkpoint as ocp
-
-    out = os.path.abspath(out)
-    tmp = out + SAVING[0]
-    shutil.rmtree(tmp, ignore_errors=True)
-    os.makedirs(tmp)
-    with ocp.StandardCheckpointer() as ck:
-        ck.save(os.path.join(tmp, PARAMS), params)
-        ck.wait_until_finished()
-    with open(os.path.join(tmp, MANIFEST), "w") as f:
-        json.dump(manifest, f, indent=2)
-    if os.path.exists(out):
-        old = out + SAVING[1]
-        shutil.rmtree(old, ignore_errors=True)
-        os.replace(out, old)
-        os.replace(tmp, out)
-        shutil.rmtree(old)
-    else:
-        os.replace(tmp, out)
 
 
 # ----- CLI ------------------------------------------------------------------------------

@@ -47,15 +47,23 @@ def init(capacity: int, horizon: int, obs_size: int, goal_size: int, action_size
     return Buffer(data, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
 
 
+def slots(buf: Buffer, n: int) -> jax.Array:
+    """The buffer slots the next ``add`` of ``n`` episodes writes (oldest overwritten
+    first): anything kept per slot beside the buffer (GoAL's PGS priorities) is written
+    at these indices."""
+    cap = buf.data.g.shape[0]
+    if n > cap:
+        raise ValueError(f"adding {n} episodes to a buffer of capacity {cap}")
+    return (buf.ptr + jnp.arange(n)) % cap
+
+
 def add(buf: Buffer, eps: Episodes) -> Buffer:
     cap = buf.data.g.shape[0]
     n = eps.g.shape[0]
-    if n > cap:
-        raise ValueError(f"adding {n} episodes to a buffer of capacity {cap}")
     for a, b in zip(jax.tree.leaves(buf.data), jax.tree.leaves(eps)):
         if a.shape[1:] != b.shape[1:] or a.dtype != b.dtype:
             raise ValueError(f"episode leaf {b.shape}/{b.dtype} does not fit buffer leaf {a.shape}/{a.dtype}")
-    idx = (buf.ptr + jnp.arange(n)) % cap
+    idx = slots(buf, n)
     data = jax.tree.map(lambda a, b: a.at[idx].set(b), buf.data, eps)
     return Buffer(data, jnp.minimum(buf.size + n, cap), (buf.ptr + n) % cap)
 

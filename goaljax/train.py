@@ -22,13 +22,10 @@ import os
 import sys
 import time
 
-from goaljax.config import Config, ConfigError, stop_threshold, validate, with_defaults
-
-CONFIG = "config.json"
-METRICS = "metrics.jsonl"
-QUERIES = "queries.jsonl"  # goals of the queried episodes (python -m goaljax.plot --coverage)
-CKPT = "checkpoints"
-BEST = "best"  # policy snapshots of each seed's best evaluations (see snapshot_if_best)
+from goaljax import rundir
+from goaljax.algos import build_trainer, needs_demonstrator
+from goaljax.config import Config, ConfigError, stop_threshold, validate
+from goaljax.rundir import BEST, CKPT, CONFIG, METRICS, QUERIES
 
 
 class RunError(RuntimeError):
@@ -72,10 +69,10 @@ def resolve(argv=None) -> Config:
         if not os.path.isfile(path):
             raise ConfigError(f"--resume {d}: no {CONFIG} there (not a goaljax run directory)")
         try:
-            saved = Config.from_dict(json.load(open(path)))
+            saved = Config.from_dict(rundir.read_config(d))
         except (ValueError, TypeError, KeyError) as e:
             raise ConfigError(f"--resume {d}: {CONFIG} is unreadable or corrupt ({type(e).__name__})")
-        if latest_checkpoint(d) is None:
+        if rundir.latest_checkpoint(d) is None:
             raise ConfigError(f"--resume {d}: no checkpoint in {os.path.join(d, CKPT)}")
         check_resume_flags(d, cfg, saved, given)
         run = dataclasses.replace(saved.run, resume=d, logdir=d, time_limit=r.time_limit)  # per sitting
@@ -83,9 +80,8 @@ def resolve(argv=None) -> Config:
             if k in given:
                 run = dataclasses.replace(run, **{k: getattr(r, k)})
         cfg = dataclasses.replace(saved, run=run)
-    validate(cfg)
-    cfg = with_defaults(cfg)  # config.json records the values the run uses
-    if cfg.run.algo in ("goal", "ddpg_demo"):
+    cfg = validate(cfg)  # every default resolved: config.json records the values the run uses
+    if needs_demonstrator(cfg.run.algo):
         from goaljax import expert
 
         try:  # reads the expert's files only: a missing one fails here, before any compile
@@ -118,105 +114,6 @@ def held(history: dict, thr: float, k: int) -> bool:
     return bool(history) and all(len(v) >= k and min(v[-k:]) >= thr for v in history.values())
 
 
-def _success_history(path: str, seeds) -> dict:
-    hist = {s: [] for s in seeds}
-    if os.path.exists(path):
-        for ln in open(path):
-            if ln.strip():
-                row = json.loads(ln)
-                if row["seed"] in hist:
-                    hist[row["seed"]].append(row["success_rate"])
-    return hist
-
-
-def latest_checkpoint(d: str):
-    ck = os.path.join(d, CKPT)
-    if not os.path.isdir(ck):
-        return None
-    steps = [int(n) for n in os.listdir(ck) if n.isdigit()]
-    return max(steps) if steps else None
-
-
-# ----- policy snapshots of the best evaluations -------------------------------------------
-# Policies are not monotone in training (an evaluation can drop 0.05 between checkpoints),
-# and the full checkpoints, replay buffers included, are kept only for the last few chunks.
-# So after each evaluation a seed's policy (actor + normalizers, what an expert needs) is
-# saved to LOGDIR/best/s<seed>-c<chunk> when it ranks among that seed's keep_best best
-# evaluations (ties go to the later one); extras are pruned when a checkpoint is written.
-# A resume drops the snapshots taken after its checkpoint, so what is kept equals an
-# uninterrupted run's.
-def snapshot_name(seed: int, chunk: int) -> str:
-    return f"s{seed}-c{chunk}"
-
-
-def snapshots(d: str) -> dict:
-    """seed -> [(eval success, chunk)] of the snapshots in run dir ``d``."""
-    from goaljax.expert import MANIFEST, SAVING
-
-    out: dict = {}
-    root = os.path.join(d, BEST)
-    for n in sorted(os.listdir(root)) if os.path.isdir(root) else []:
-        path = os.path.join(root, n, MANIFEST)
-        if not n.endswith(SAVING) and os.path.isfile(path):  # not a save killed midway
-            info = json.load(open(path))
-            out.setdefault(int(info["seed"]), []).append((float(info["eval_success"]), int(info["chunk"])))
-    return out
-
-
-def _ranks_in(kept: list, success: float, chunk: int, k: int) -> bool:
-    """Would (success, chunk) rank among the ``k`` best of ``kept`` plus itself?"""
-    return k > 0 and sum(1 for v in kept if v > (success, chunk)) < k
-
-
-def policy_params(carry) -> dict:
-    """What an expert needs from a DDPG carry, or the GoAL / DDPG+Demo carry around one
-    (one seed's, or seed-batched), as host arrays."""
-    import jax
-    import numpy as np
-
-    base = carry.base if hasattr(carry, "base") else carry  # GoAL wraps the DDPG carry
-    return jax.tree.map(np.asarray, {"actor": base.params.actor, "o_mean": base.o_norm.mean,
-                                     "o_std": base.o_norm.std, "g_mean": base.g_norm.mean,
-                                     "g_std": base.g_norm.std})
-
-
-def snapshot_if_best(d: str, carry, seeds, success, chunk: int, env_steps: int, wall: float, k: int,
-                     eval_episodes: int, meta: dict) -> None:
-    """``meta`` (expert.policy_meta): the snapshot is a loadable expert (``--expert PATH``)."""
-    import jax
-
-    from goaljax.expert import save
-
-    have = snapshots(d)
-    params = policy_params(carry)  # (seeds, ...) leaves; not the replay buffer
-    for i, s in enumerate(seeds):
-        v = float(success[i])
-        if _ranks_in(have.get(s, []), v, chunk, k):
-            info = {**meta, "seed": s, "chunk": chunk, "env_steps": env_steps, "eval_success": v,
-                    "eval_episodes": eval_episodes, "wall_s": round(wall, 3)}
-            save(os.path.join(d, BEST, snapshot_name(s, chunk)),
-                 jax.tree.map(lambda x: x[i], params), info)
-
-
-def prune_snapshots(d: str, k: int, after_chunk: int | None = None) -> None:
-    """Keep each seed's ``k`` best snapshots; with ``after_chunk``, drop the later ones first
-    (and any leftover of a save that was killed)."""
-    import shutil
-
-    from goaljax.expert import SAVING
-
-    root = os.path.join(d, BEST)
-    if not os.path.isdir(root):
-        return
-    for n in os.listdir(root):
-        if n.endswith(SAVING):
-            shutil.rmtree(os.path.join(root, n), ignore_errors=True)
-    for s, have in snapshots(d).items():
-        keep = sorted((v for v in have if after_chunk is None or v[1] <= after_chunk), reverse=True)[:k]
-        for _, c in set(have) - set(keep):
-            shutil.rmtree(os.path.join(root, snapshot_name(s, c)))
-
-
 # ----- the run ---------------------------------------------------------------------------
 class Progress:
     def __init__(self, total: int, num_seeds: int):
@@ -238,19 +135,22 @@ class Progress:
 def run(cfg: Config) -> int:
     import jax
     import numpy as np
-    import orbax.checkpoint as ocp
 
     from goaljax.envs import make
     from goaljax.expert import policy_meta
-    from goaljax.goal import SEED_AXIS
+    from goaljax.trainer import SEED_AXIS
 
     e, r = cfg.env, cfg.run
     env = make(e.task, e.physics, model=e.model, num_threads=e.num_threads)
     tr = build_trainer(cfg, env)
-    goal_algo = r.algo in ("goal", "ddpg_demo")
+    goal_algo = needs_demonstrator(r.algo)
     per_iter = e.num_envs * env.episode_length
     n_chunks = math.ceil(math.ceil(r.total_env_steps / per_iter) / r.eval_every)
     total = n_chunks * r.eval_every * per_iter
+    if total != r.total_env_steps and r.resume is None:
+        print(f"training {total:,} env steps per seed: --total_env_steps {r.total_env_steps:,} rounded up to "
+              f"whole chunks of {r.eval_every} iterations x {e.num_envs} envs x {env.episode_length} steps "
+              f"({r.eval_every * per_iter:,} env steps per evaluation)", file=sys.stderr)
     seeds = list(range(r.seed, r.seed + r.num_seeds))
     keys = jax.numpy.stack([jax.random.PRNGKey(s) for s in seeds])
 
@@ -258,8 +158,7 @@ def run(cfg: Config) -> int:
     thr = stop_threshold(r)
     meta = {"task": e.task, "physics": env.physics, "model": env.model, "jax": jax.__version__}
     snap_meta = {**meta, **policy_meta(cfg, env)}
-    mngr = ocp.CheckpointManager(os.path.abspath(os.path.join(d, CKPT)),
-                                 options=ocp.CheckpointManagerOptions(max_to_keep=r.keep_checkpoints, create=True))
+    mngr = rundir.checkpoint_manager(d, keep=r.keep_checkpoints, create=True)
     init = jax.vmap(tr.init)
     chunk = jax.jit(jax.vmap(tr.chunk, axis_name=SEED_AXIS))
     start_chunk, wall0 = 0, 0.0
@@ -268,23 +167,21 @@ def run(cfg: Config) -> int:
         # shapes from tracing only: a bad checkpoint fails here, before anything compiles
         abstract = jax.eval_shape(init, keys)
         try:
-            restored = mngr.restore(step, args=ocp.args.Composite(
-                carry=ocp.args.StandardRestore(abstract), host=ocp.args.JsonRestore()))
+            carry, host = rundir.restore_checkpoint(mngr, step, abstract)
         except Exception as ex:  # noqa: BLE001 - report any orbax/IO failure in one line
             msg = (str(ex).splitlines() or [""])[0][:200]
             print(f"error: --resume {d}: checkpoint {step} is unreadable ({type(ex).__name__}: {msg})",
                   file=sys.stderr)
             return 2
-        carry, host = restored["carry"], restored["host"]
         start_chunk, wall0 = int(host["chunk"]), float(host["wall_s"])
         if start_chunk >= n_chunks:
             print(f"{d}: already at {start_chunk * r.eval_every * per_iter:,} env steps/seed; "
                   "pass a larger --total_env_steps to continue", file=sys.stderr)
             return 0
-        _truncate_metrics(os.path.join(d, METRICS), start_chunk)
-        _truncate_metrics(os.path.join(d, QUERIES), start_chunk)
-        prune_snapshots(d, r.keep_best, after_chunk=start_chunk)
-        history = _success_history(os.path.join(d, METRICS), seeds)  # for --stop_success
+        rundir.truncate_metrics(os.path.join(d, METRICS), start_chunk)
+        rundir.truncate_metrics(os.path.join(d, QUERIES), start_chunk)
+        rundir.prune_snapshots(d, r.keep_best, after_chunk=start_chunk)
+        history = rundir.success_history(os.path.join(d, METRICS), seeds)  # for --stop_success
         if thr is not None and held(history, thr, r.stop_evals):
             print(f"{d}: already met --stop_success {thr} (every seed, last {r.stop_evals} evaluations) at "
                   f"{start_chunk * r.eval_every * per_iter:,} env steps/seed; pass a higher value or "
@@ -339,15 +236,13 @@ def run(cfg: Config) -> int:
         for i, s in enumerate(seeds):
             history[s].append(float(m["eval_success"][i]))
         if r.keep_best:
-            snapshot_if_best(d, carry, seeds, m["eval_success"], ci + 1, steps, wall, r.keep_best, r.eval_episodes,
+            rundir.snapshot_if_best(d, carry, seeds, m["eval_success"], ci + 1, steps, wall, r.keep_best, r.eval_episodes,
                              snap_meta)
         stop = thr is not None and held(history, thr, r.stop_evals)
         out_of_time = r.time_limit is not None and time.time() - t0 >= r.time_limit
         if (ci + 1) % r.checkpoint_every == 0 or ci + 1 == n_chunks or stop or out_of_time:
-            mngr.save(ci + 1, args=ocp.args.Composite(
-                carry=ocp.args.StandardSave(carry), host=ocp.args.JsonSave({"chunk": ci + 1, "wall_s": wall})))
-            mngr.wait_until_finished()
-            prune_snapshots(d, r.keep_best)
+            rundir.save_checkpoint(mngr, ci + 1, carry, {"chunk": ci + 1, "wall_s": wall})
+            rundir.prune_snapshots(d, r.keep_best)
         progress(steps, start_steps, float(m["eval_success"].mean()), done=ci + 1 == n_chunks or stop or out_of_time)
         if stop:
             print(f"stopped at {steps:,} env steps/seed: every seed's success >= {thr} in its last "
@@ -360,22 +255,30 @@ def run(cfg: Config) -> int:
     if tb is not None:
         tb.close()
     mngr.close()
+    print(summary(d, seeds, time.time() - t0, n_chunks), file=sys.stderr)
     return 0
 
 
-def build_trainer(cfg: Config, env):
-    """DDPG(+HER) Trainer, or the GoAL / DDPG+Demo trainer around it (with its demonstrator)."""
-    from goaljax.trainer import make_trainer
-
-    base = make_trainer(cfg, env)
-    if cfg.run.algo not in ("goal", "ddpg_demo"):
-        return base
-    from goaljax import expert
-    from goaljax.goal import make_goal_trainer
-
-    g = cfg.goal
-    policy = expert.resolve(cfg.env.task, g.expert, env=env)
-    return make_goal_trainer(env, base, expert.noisy(policy, g.demo_noise_prob, g.demo_noise_std))
+def summary(d: str, seeds, sitting_s: float, n_chunks: int) -> str:
+    """What a run left and where, printed when it ends (read back from its files)."""
+    hist = {s: [] for s in seeds}
+    last_steps, ckpt = 0, rundir.latest_checkpoint(d)
+    for ln in open(os.path.join(d, METRICS)) if os.path.exists(os.path.join(d, METRICS)) else []:
+        row = json.loads(ln)
+        if row["seed"] in hist:
+            hist[row["seed"]].append((row["success_rate"], row["env_steps"]))
+            last_steps = max(last_steps, row["env_steps"])
+    lines = [f"run {d}: {last_steps:,} env steps per seed, {sitting_s:,.0f} s in this sitting"]
+    for s, h in hist.items():
+        if h:
+            best = max(h)
+            lines.append(f"  seed {s}: final success {h[-1][0]:.3f}, best {best[0]:.3f} at {best[1]:,} env steps")
+    lines.append(f"  metrics {os.path.join(d, METRICS)}, TensorBoard {os.path.join(d, 'tb')}, "
+                 f"checkpoint {ckpt} of {n_chunks} in {os.path.join(d, CKPT)}, best policies {os.path.join(d, BEST)}")
+    lines.append(f"  curves: python -m goaljax.plot {d} -o {os.path.join(d, 'curves.png')}")
+    if ckpt is not None and ckpt < n_chunks:
+        lines.append(f"  continue: python -m goaljax.train --resume {d}")
+    return "\n".join(lines)
 
 
 def _ratio(num, den):
@@ -388,11 +291,12 @@ def goal_metrics(m, i) -> dict:
     import numpy as np
 
     out = {"imitation_loss": float(np.mean(m["imitation_loss"][i])),
-           "q_filter_pass": float(np.mean(m["q_filter_pass"][i])),
-           "imitator_loss": _ratio(np.sum(m["imitator_loss_sum"][i]), np.sum(m["imitator_steps"][i])),
-           "imitator_owed": int(m["imitator_owed"][i][-1]),  # steps still owed at the chunk's end
-           "lambda2": float(m["lambda2"][i][-1])}
-    if "queries" in m:
+           "q_filter_pass": float(np.mean(m["q_filter_pass"][i]))}
+    if "queries" in m:  # GoAL: the imitator and the queries
+        out.update({
+            "imitator_loss": _ratio(np.sum(m["imitator_loss_sum"][i]), np.sum(m["imitator_steps"][i])),
+            "imitator_owed": int(m["imitator_owed"][i][-1]),  # steps still owed at the chunk's end
+            "lambda2": float(m["lambda2"][i][-1])})
         out.update({
             "queries_chunk": int(np.sum(m["queries"][i])),
             "conf_queried": _ratio(np.sum(m["conf_queried_sum"][i]), np.sum(m["conf_queried_n"][i])),
@@ -412,17 +316,6 @@ def _write_queries(path, m, seeds, ci, every, per_iter) -> None:
                 it = ci * every + int(k) + 1
                 f.write(json.dumps({"seed": s, "chunk": ci + 1, "iteration": it, "env_steps": it * per_iter,
                                     "goal": [round(float(x), 5) for x in goals[i, k, j]]}) + "\n")
-
-
-def _truncate_metrics(path: str, chunk: int) -> None:
-    """Drop lines written after the checkpoint we resume from (they will be recomputed)."""
-    if not os.path.exists(path):
-        return
-    keep = [ln for ln in open(path) if ln.strip() and json.loads(ln).get("chunk", 0) <= chunk]
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        f.writelines(keep)
-    os.replace(tmp, path)
 
 
 def main(argv=None) -> int:

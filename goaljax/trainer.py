@@ -7,24 +7,40 @@
   followed by one deterministic evaluation;
 
 and a seed sweep is ``jax.vmap`` of both over seed keys (one program). Stages are
-top-level functions of the trainer; GoAL's stages slot in between ``collect`` and
-``store`` (score/query/relabel) and inside ``update`` (``extra_actor_loss``).
+methods of the trainer; the algorithms with demonstrations (``goaljax.goal``,
+``goaljax.ddpg_demo``) wrap it and reuse its stages, adding theirs between ``collect``
+and ``store`` and an actor-loss term inside ``update``.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Callable, Optional
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 from flax import struct
 
 from goaljax import ddpg, normalizer as nz, replay
-from goaljax.config import Config, with_defaults
+from goaljax.config import Config, resolve_defaults
 
-TRACE_COUNT = {"iteration": 0}  # incremented each time the iteration is traced (tests guard it)
+TRACE_COUNT = {"iteration": 0}  # incremented each time an iteration is traced (tests guard it)
+SEED_AXIS = "seed"  # axis name of the vmap over seeds in goaljax.train
+
+
+def check_shape(what: str, x, shape: tuple) -> None:
+    """Trace-time check where two stages meet: ``x`` has ``shape`` (None: any size)."""
+    if len(x.shape) != len(shape) or any(s is not None and s != t for s, t in zip(shape, x.shape)):
+        raise ValueError(f"{what}: expected shape {shape}, got {tuple(x.shape)}")
+
+
+def check_episodes(eps: replay.Episodes, n, env) -> None:
+    H, o, g, a = env.episode_length, env.observation_size, env.goal_size, env.action_size
+    check_shape("episodes.obs", eps.obs, (n, H + 1, o))
+    check_shape("episodes.ag", eps.ag, (n, H + 1, g))
+    check_shape("episodes.g", eps.g, (n, g))
+    check_shape("episodes.u", eps.u, (n, H, a))
 
 
 @struct.dataclass
@@ -46,7 +62,6 @@ class Trainer:
     nets: ddpg.Nets
     gamma: float
     future_p: float
-    extra_actor_loss: Optional[Callable] = None
 
     # ----- setup -------------------------------------------------------------------
     def init(self, key: jax.Array) -> Carry:
@@ -59,7 +74,9 @@ class Trainer:
         return Carry(params, nz.init(e.observation_size), nz.init(e.goal_size), buf, k_run, z, z, z)
 
     # ----- policy ------------------------------------------------------------------
-    def _inputs(self, c: Carry, o, g):
+    def normalize_inputs(self, c: Carry, o, g):
+        """Raw obs and goals (any batch shape) as the networks see them: clipped to
+        ±clip_obs, normalized with the carry's running statistics, clipped to ±norm_clip."""
         d = self.cfg.ddpg
         no = nz.normalize(c.o_norm, jnp.clip(o, -d.clip_obs, d.clip_obs), d.norm_clip)
         ng = nz.normalize(c.g_norm, jnp.clip(g, -d.clip_obs, d.clip_obs), d.norm_clip)
@@ -67,7 +84,7 @@ class Trainer:
 
     def act(self, c: Carry, o, g):
         """Deterministic policy on raw (batched) obs and goals."""
-        return self.nets.actor.apply(c.params.actor, *self._inputs(c, o, g))
+        return self.nets.actor.apply(c.params.actor, *self.normalize_inputs(c, o, g))
 
     def explore(self, c: Carry, o, g, key):
         """baselines: u = clip(π + noise_eps·N(0,1)); with prob random_eps a uniform action."""
@@ -129,30 +146,35 @@ class Trainer:
     def store(self, c: Carry, eps: replay.Episodes, key) -> Carry:
         """Add to the buffer and update the normalizers on the new episodes."""
         n, H = eps.g.shape[0], eps.u.shape[1]
+        check_episodes(eps, n, self.env)
         c = self.normalize_on(c, eps, key)
         return c.replace(buffer=replay.add(c.buffer, eps), env_steps=c.env_steps + n * H, episodes=c.episodes + n)
 
     def update(self, c: Carry, key, prio=None, aux_fn=None, extra_actor_loss=None, demo_fn=None, n_demo=0):
         """n_batches DDPG updates on HER minibatches, then one polyak target update.
 
-        GoAL and DDPG+Demo reuse it: ``prio`` (PGS priorities for replay.sample),
-        ``aux_fn(params, key, batch) -> aux`` (what their extra actor loss needs),
-        ``extra_actor_loss`` (default: the trainer's own) and ``demo_fn(key) -> Transition``
-        of ``n_demo`` rows: DDPG+Demo's demo rows, the last ``n_demo`` of every minibatch
-        (baselines' demo mode: the critic and the Q term see them too)."""
+        GoAL and DDPG+Demo reuse it: ``prio`` (PGS priorities for replay.sample, aligned
+        with the buffer's slots), ``demo_fn(key) -> Transition`` of ``n_demo`` rows
+        appended to every minibatch (baselines' demo mode: the critic and the Q term see
+        them too), ``aux_fn(params, key, batch, demo_rows) -> aux`` (what their actor-loss
+        term needs; ``demo_rows`` is the slice of the minibatch that holds the demo rows,
+        None without them) and ``extra_actor_loss`` (ddpg.update's seam)."""
         d = self.cfg.ddpg
-        extra = extra_actor_loss if extra_actor_loss is not None else self.extra_actor_loss
+        e = self.env
+        rows = slice(d.batch_size - n_demo, d.batch_size) if demo_fn is not None else None
 
         def one(p, k):
-            batch = replay.sample(c.buffer, k, d.batch_size - n_demo, self.future_p, self.env.compute_reward,
-                                  prio=prio)
+            batch = replay.sample(c.buffer, k, d.batch_size - n_demo, self.future_p, e.compute_reward, prio=prio)
             if demo_fn is not None:
                 demo = demo_fn(jax.random.fold_in(k, 2))
+                check_shape("demo rows (u)", demo.u, (n_demo, e.action_size))
                 batch = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), batch, demo)
-            aux = aux_fn(p, jax.random.fold_in(k, 1), batch) if aux_fn is not None else None
+            check_shape("minibatch (o)", batch.o, (d.batch_size, e.observation_size))
+            check_shape("minibatch (g)", batch.g, (d.batch_size, e.goal_size))
+            aux = aux_fn(p, jax.random.fold_in(k, 1), batch, rows) if aux_fn is not None else None
             return ddpg.update(p, self.nets, batch, c.o_norm, c.g_norm, gamma=self.gamma,
                                action_l2=d.action_l2, clip_obs=d.clip_obs, norm_clip=d.norm_clip,
-                               extra_actor_loss=extra, aux=aux)
+                               extra_actor_loss=extra_actor_loss, aux=aux)
 
         keys = jax.random.split(key, d.n_batches)
         p, losses = jax.lax.scan(one, c.params, keys)
@@ -183,12 +205,15 @@ class Trainer:
         return c.replace(key=key), m
 
 
-def make_trainer(cfg: Config, env, extra_actor_loss=None) -> Trainer:
-    cfg = with_defaults(cfg)
+def make_trainer(cfg: Config, env) -> Trainer:
+    """The DDPG(+HER) trainer; ``cfg``'s unset defaults are resolved (config.resolve_defaults)."""
+    cfg = resolve_defaults(cfg)
     d = cfg.ddpg
-    gamma = d.gamma if d.gamma is not None else 1.0 - 1.0 / env.episode_length
+    if env.name != cfg.env.task:
+        raise ValueError(f"the config's task is {cfg.env.task!r}, the env is {env.name!r}")
+    gamma = d.gamma
     future_p = 1.0 - 1.0 / (1.0 + d.replay_k) if cfg.run.algo != "ddpg" else 0.0  # HER in her/goal/ddpg_demo
     # --lr_decay_steps counts env steps per seed; each iteration (num_envs episodes) makes n_batches updates
     decay = math.ceil(d.lr_decay_steps / (cfg.env.num_envs * env.episode_length)) * d.n_batches
     nets = ddpg.make_nets(env.action_size, d.hidden, d.layers, d.actor_lr, d.critic_lr, decay, d.lr_final)
-    return Trainer(cfg, env, nets, gamma, future_p, extra_actor_loss)
+    return Trainer(cfg, env, nets, gamma, future_p)

@@ -5,7 +5,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from goaljax import goal as gl
+from goaljax.trainer import SEED_AXIS
+from goaljax import demos as dm
+from goaljax import imitator as im
 from goaljax import replay
 
 
@@ -22,15 +24,15 @@ def _np_forward(params, x, masks):
 
 
 def test_bayesian_confidence_matches_numpy():
-    imi = gl.Imitator(hidden=8, layers=2, action_size=2)
+    imi = im.Net(hidden=8, layers=2, action_size=2)
     o, g = np.random.default_rng(0).normal(size=(6, 3)), np.random.default_rng(1).normal(size=(6, 2))
     params = imi.init(jax.random.PRNGKey(0), jnp.zeros((1, 3)), jnp.zeros((1, 2)))
     D = 7
-    masks = gl.dropout_masks(jax.random.PRNGKey(5), gl.layer_widths(imi, 5), (D, 6), 0.3)
+    masks = im.dropout_masks(jax.random.PRNGKey(5), im.layer_widths(imi, 5), (D, 6), 0.3)
     assert [m.shape for m in masks] == [(D, 6, 5), (D, 6, 8), (D, 6, 8)]
     vals = np.unique(np.concatenate([np.asarray(m).ravel() for m in masks]))
     np.testing.assert_allclose(vals, [0.0, 1 / 0.7], rtol=1e-6)  # inverted dropout
-    got = np.asarray(gl.bayesian_confidence(imi, params, jnp.asarray(o, jnp.float32), jnp.asarray(g, jnp.float32), masks))
+    got = np.asarray(im.bayesian_confidence(imi, params, jnp.asarray(o, jnp.float32), jnp.asarray(g, jnp.float32), masks))
     x = np.concatenate([o, g], -1).astype(np.float32)
     outs = np.stack([_np_forward(params, x, [np.asarray(m[j]) for m in masks]) for j in range(D)])  # (D, 6, 2)
     want = ((outs - outs.mean(0)) ** 2).mean(0).mean(-1)  # Eq. 6, then the mean over action dims
@@ -38,7 +40,7 @@ def test_bayesian_confidence_matches_numpy():
     assert np.all(want > 0)
     # D networks shared by every input (the trainer's use): masks (D, 1, width)
     shared = [m[:, :1] for m in masks]
-    got_s = np.asarray(gl.bayesian_confidence(imi, params, jnp.asarray(o, jnp.float32), jnp.asarray(g, jnp.float32), shared))
+    got_s = np.asarray(im.bayesian_confidence(imi, params, jnp.asarray(o, jnp.float32), jnp.asarray(g, jnp.float32), shared))
     outs_s = np.stack([_np_forward(params, x, [np.asarray(m[j, 0]) for m in masks]) for j in range(D)])
     np.testing.assert_allclose(got_s, ((outs_s - outs_s.mean(0)) ** 2).mean(0).mean(-1), rtol=1e-4, atol=1e-7)
 
@@ -46,18 +48,18 @@ def test_bayesian_confidence_matches_numpy():
 def test_quantile_confidence_and_crossing():
     q = np.array([[[-0.2, 0.1], [0.0, 0.2], [0.5, 0.3]],     # ordered: widths 0.7, 0.2
                   [[0.4, 0.0], [0.1, 0.0], [0.2, 0.0]]])     # dim 0 crosses (0.4 > 0.1); widths 0.2, 0
-    np.testing.assert_allclose(np.asarray(gl.quantile_confidence(jnp.asarray(q))), [0.45, 0.1], atol=1e-6)
-    assert float(gl.crossing_rate(jnp.asarray(q))) == pytest.approx(1 / 4)
+    np.testing.assert_allclose(np.asarray(im.quantile_confidence(jnp.asarray(q))), [0.45, 0.1], atol=1e-6)
+    assert float(im.crossing_rate(jnp.asarray(q))) == pytest.approx(1 / 4)
 
 
 def test_pinball_hand_values():
     # Eq. 5: rho(e, q) = q e (e >= 0), (q - 1) e (e < 0)
-    assert float(gl.pinball(jnp.asarray(2.0), 0.3)) == pytest.approx(0.6)
-    assert float(gl.pinball(jnp.asarray(-2.0), 0.3)) == pytest.approx(1.4)
+    assert float(im.pinball(jnp.asarray(2.0), 0.3)) == pytest.approx(0.6)
+    assert float(im.pinball(jnp.asarray(-2.0), 0.3)) == pytest.approx(1.4)
     # minimizing E rho(a - f, q) over f gives the q-quantile of a
     a = jnp.asarray(np.random.default_rng(0).normal(size=4001), jnp.float32)
     fs = jnp.linspace(-2, 2, 801)
-    best = fs[jnp.argmin(jax.vmap(lambda f: jnp.mean(gl.pinball(a - f, 0.8)))(fs))]
+    best = fs[jnp.argmin(jax.vmap(lambda f: jnp.mean(im.pinball(a - f, 0.8)))(fs))]
     assert float(best) == pytest.approx(float(np.quantile(np.asarray(a), 0.8)), abs=0.02)
 
 
@@ -71,36 +73,36 @@ def _demo(H=4):
 
 
 def test_relabel_window_grid():
-    v = np.asarray(gl.window_valid(4, 2, 1.0))
+    v = np.asarray(dm.window_valid(4, 2, 1.0))
     # rows i = 0..3; cols k = 0 (own goal), 1, 2 (goals s_{i+1}, s_{i+2}, within i+k <= H)
     np.testing.assert_array_equal(v, [[1, 1, 1], [1, 1, 1], [1, 1, 1], [1, 1, 0]])
-    np.testing.assert_array_equal(np.asarray(gl.window_valid(4, 2, 0.0))[:, 0], 0)
+    np.testing.assert_array_equal(np.asarray(dm.window_valid(4, 2, 0.0))[:, 0], 0)
 
 
 @pytest.mark.parametrize("ok", [1.0, 0.0])
 def test_demo_sample_covers_exactly_the_window(ok):
     H, N = 4, 2
-    om = gl.demo_init(3, H, 2, 1, 1)
-    om = gl.demo_add(om, _demo(H), jnp.asarray([ok]), jnp.asarray([True]))
+    om = dm.demo_init(3, H, 2, 1, 1)
+    om = dm.demo_add(om, _demo(H), jnp.asarray([ok]), jnp.asarray([True]))
     assert int(om.size) == 1
-    o, g, u = map(np.asarray, jax.jit(gl.demo_sample, static_argnums=(2, 3))(om, jax.random.PRNGKey(0), 22000, N))
+    o, g, u = map(np.asarray, jax.jit(dm.demo_sample, static_argnums=(2, 3))(om, jax.random.PRNGKey(0), 22000, N))
     triples = {(int(a[0]), int(b[0]), int(c[0])) for a, b, c in zip(o, g, u)}
     want = {(i, 100 + i + k, 10 + i) for i in range(H) for k in range(1, N + 1) if i + k <= H}
     if ok:
         want |= {(i, -1, 10 + i) for i in range(H)}  # the demo's own goal
     assert triples == want
-    assert float(gl.demo_entries(om, N)) == len(want)
+    assert float(dm.demo_entries(om, N)) == len(want)
     _, counts = np.unique(np.stack([o[:, 0], g[:, 0]], 1), axis=0, return_counts=True)
     assert counts.min() > 0.8 * 22000 / len(want) and counts.max() < 1.2 * 22000 / len(want)  # uniform
 
 
 def test_demo_add_masked_and_capped():
-    om = gl.demo_init(2, 4, 2, 1, 1)
+    om = dm.demo_init(2, 4, 2, 1, 1)
     d = _demo()
     two = jax.tree.map(lambda x: jnp.concatenate([x, x + 1]), d)
-    om = gl.demo_add(om, two, jnp.asarray([1.0, 0.0]), jnp.asarray([False, True]))
+    om = dm.demo_add(om, two, jnp.asarray([1.0, 0.0]), jnp.asarray([False, True]))
     assert int(om.size) == 1 and float(om.data.g[0, 0]) == 0.0 and float(om.ok[0]) == 0.0
-    om = gl.demo_add(om, two, jnp.ones(2), jnp.asarray([True, True]))  # one slot left: the second is dropped
+    om = dm.demo_add(om, two, jnp.ones(2), jnp.asarray([True, True]))  # one slot left: the second is dropped
     assert int(om.size) == 2 and float(om.data.g[1, 0]) == -1.0
 
 
@@ -109,9 +111,11 @@ def test_q_filter_both_sides_of_margin():
     q_pi = jnp.asarray([-10.0, -10.0, -10.0, 0.0, -2.0])
     q_demo = jnp.asarray([-9.0, -9.9, -9.8, 0.1, -2.0])
     # eta = 0.015: margin 0.15 at Q = -10: -9 passes, -9.9 does not (only 0.1 better), -9.8 passes (0.2)
-    np.testing.assert_array_equal(np.asarray(gl.q_filter_mask(q_demo, q_pi, 0.015)), [1, 0, 1, 1, 0])
-    np.testing.assert_array_equal(np.asarray(gl.q_filter_mask(q_demo, q_pi, 0.0)), [1, 1, 1, 1, 0])
-    assert gl.parse_eta("off") is None and gl.parse_eta("0.03") == 0.03
+    np.testing.assert_array_equal(np.asarray(dm.q_filter_mask(q_demo, q_pi, 0.015)), [1, 0, 1, 1, 0])
+    np.testing.assert_array_equal(np.asarray(dm.q_filter_mask(q_demo, q_pi, 0.0)), [1, 1, 1, 1, 0])
+    from goaljax.config import number_or_off
+
+    assert number_or_off("off", "q_filter_eta") is None and number_or_off("0.03", "q_filter_eta") == 0.03
 
 
 def test_pgs_probabilities_and_sampling():
@@ -143,7 +147,7 @@ SMALL = dict(task="point2d", num_envs=8, hidden=32, n_batches=4, buffer_episodes
 def _trainer(**kw):
     from goaljax.cli import parse
     from goaljax.envs import make
-    from goaljax.train import build_trainer
+    from goaljax.algos import build_trainer
 
     args = {**SMALL, "expert": "scripted", **kw}
     flag = lambda k, v: (f"--{k}" if v else f"--no-{k}") if isinstance(v, bool) else f"--{k}={v}"
@@ -156,29 +160,44 @@ def _trainer(**kw):
 def test_budget_never_exceeded_under_vmap(confidence):
     # bayesian: 1 epoch per demo, so the owed steps are paid at once and the imitator's
     # skip branch (no seed owes) runs in the later iterations
-    extra = {"imitator_epochs": 1} if confidence == "bayesian" else {}
+    extra = {"imitator_epochs": 1, "imitator_steps": 8} if confidence == "bayesian" else {}
     tr = _trainer(confidence=confidence, query_budget=3, query_threshold=0.0 if confidence != "none" else 0.5,
-                  **extra)
+                  max_queries_per_iter=2, **extra)
     keys = jnp.stack([jax.random.PRNGKey(s) for s in range(3)])
     c = jax.jit(jax.vmap(tr.init))(keys)
-    chunk = jax.jit(jax.vmap(tr.chunk, axis_name=gl.SEED_AXIS))  # as goaljax.train runs it
+    chunk = jax.jit(jax.vmap(tr.chunk, axis_name=SEED_AXIS))  # as goaljax.train runs it
     plain = jax.jit(jax.vmap(tr.chunk)) if confidence == "bayesian" else None
     c_plain = c
-    used = []
-    for _ in range(2):  # 6 iterations, cap 1 per iteration, budget 3
+    used, per_iter = [], []
+    for _ in range(2):  # 6 iterations, up to 2 queries each (12 by the cap), budget 3
         c, m = chunk(c)
         if plain is not None:  # the seed-axis cond skips work, never changes a result
             c_plain, _ = plain(c_plain)
             for a, b in zip(jax.tree.leaves(c), jax.tree.leaves(c_plain)):
                 np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
         used.append(np.asarray(m["queries_used"]))
-        assert np.all(np.asarray(m["queries"]).sum(1) <= 1 * 3)
+        per_iter.append(np.asarray(m["queries"]))
+    q = np.concatenate(per_iter, 1)  # (seeds, 6)
+    assert q.max() == 2  # the per-iteration cap was reached: the budget, not the cap, stopped them
+    np.testing.assert_array_equal(q.sum(1), 3)  # exactly the budget, never more
     assert np.all(used[-1] == 3) and np.all(np.asarray(c.budget_left) == 0)
     if plain is not None:
         assert np.all(np.asarray(c.owed) == 0)
     assert np.all(np.asarray(c.omega.size) == 3)
     assert np.all(np.asarray(c.omega.ok) == 1.0)  # the scripted point2d expert reaches every goal
     assert np.all(np.isfinite(np.asarray(m["actor_loss"])))
+
+
+def test_threshold_gates_queries_once_the_imitator_is_trained():
+    """Before the first demo C = +inf (every failure may be queried); after it only C >= t_qry."""
+    def used(thr):
+        tr = _trainer(confidence="quantile", query_budget=5, query_threshold=thr)
+        c, m = jax.jit(tr.chunk)(jax.jit(tr.init)(jax.random.PRNGKey(0)))
+        return np.asarray(m["queries"])
+
+    high, zero = used(1e9), used(0.0)
+    np.testing.assert_array_equal(high, [1, 0, 0])  # the untrained imitator's query, then none
+    np.testing.assert_array_equal(zero, [1, 1, 1])  # C >= 0 always: one query per iteration
 
 
 def test_expert_replays_the_failed_episode_from_its_initial_state():
@@ -195,9 +214,9 @@ def test_expert_replays_the_failed_episode_from_its_initial_state():
 @pytest.mark.parametrize("in_batch", [True, False])
 def test_ddpg_demo_collects_demos_up_front(in_batch):
     tr = _trainer(algo="ddpg_demo", num_demos=6, demo_batch=16, demo_in_batch=in_batch)
-    assert tr.g.demo_in_batch is in_batch and tr.eta == 0.0  # Nair's filter: no margin
+    assert tr.gc.demo_in_batch is in_batch and tr.eta == 0.0  # Nair's filter: no margin
     c = jax.jit(tr.init)(jax.random.PRNGKey(0))
-    assert int(c.omega.size) == 6 and int(c.budget_left) == 0
+    assert int(c.omega.size) == 6 and not hasattr(c, "budget_left")  # no queries, no imitator
     # baselines normalizes on the demos up front (6 demos x H transitions) in demo mode
     assert float(c.base.o_norm.count) == (6 * tr.base.env.episode_length if in_batch else 0)
     c, m = jax.jit(tr.chunk)(c)
@@ -219,13 +238,21 @@ def test_update_puts_demo_rows_last_in_every_minibatch():
                       row(e.goal_size, 0.0), row(e.action_size, 0.5), jnp.zeros(n))
 
     def extra(actor_params, pi, o, g, aux):
-        u = aux["u"]
-        return 0.0, {"rows": jnp.asarray(u.shape[0], jnp.float32), "demo_u": u[-n:].mean(),
-                     "r_is_demo": jnp.mean(jnp.all(u[:-n] == 0.5, -1))}
+        u, rows = aux["u"], aux["rows"]
+        others = jnp.ones(u.shape[0], bool).at[rows].set(False)
+        return 0.0, {"rows": jnp.asarray(u.shape[0], jnp.float32), "demo_u": u[rows].mean(),
+                     "n_demo": jnp.asarray(u[rows].shape[0], jnp.float32),
+                     "r_is_demo": jnp.sum(jnp.where(others, jnp.all(u == 0.5, -1), False))}
 
-    _, m = jax.jit(lambda c, k: tr.update(c, k, aux_fn=lambda p, k, b: {"u": b.u}, extra_actor_loss=extra,
-                                          demo_fn=lambda k: demo, n_demo=n))(c, jax.random.PRNGKey(3))
-    assert float(m["rows"]) == 24 and float(m["demo_u"]) == 0.5 and float(m["r_is_demo"]) == 0.0
+    upd = lambda c, k: tr.update(c, k, aux_fn=lambda p, k, b, rows: {"u": b.u, "rows": rows},
+                                 extra_actor_loss=extra, demo_fn=lambda k: demo, n_demo=n)
+    _, m = jax.jit(upd)(c, jax.random.PRNGKey(3))
+    assert float(m["rows"]) == 24 and float(m["n_demo"]) == n and float(m["demo_u"]) == 0.5
+    assert float(m["r_is_demo"]) == 0.0  # the slice handed to the loss holds exactly the demo rows
+    bad = Transition(*(x[:-1] for x in demo))  # one row short of n_demo: caught at trace time
+    with pytest.raises(ValueError, match="demo rows"):
+        jax.jit(lambda c, k: tr.update(c, k, extra_actor_loss=extra, demo_fn=lambda k: bad, n_demo=n))(
+            c, jax.random.PRNGKey(3))
 
 
 def test_goal_demo_rows_come_from_omega_once_it_holds_a_demo():
@@ -243,7 +270,7 @@ def test_goal_demo_rows_come_from_omega_once_it_holds_a_demo():
     assert all(np.any(np.all(stored == u, -1)) for u in np.asarray(rows.u))  # Ω empty: rows of R
     demo = jax.tree.map(lambda x: x[:1], eps)
     demo = demo.replace(u=jnp.full_like(demo.u, 0.123))  # a marked demo
-    c = c.replace(omega=gl.demo_add(c.omega, demo, jnp.ones(1), jnp.ones(1, bool)))
+    c = c.replace(omega=dm.demo_add(c.omega, demo, jnp.ones(1), jnp.ones(1, bool)))
     rows = jax.jit(tr.demo_rows(c, None)[0])(jax.random.PRNGKey(3))
     np.testing.assert_allclose(np.asarray(rows.u), 0.123)
     c, m = jax.jit(tr.chunk)(c)  # and a chunk with the rows in every update runs
@@ -251,15 +278,15 @@ def test_goal_demo_rows_come_from_omega_once_it_holds_a_demo():
 
 
 def test_algorithm_dependent_defaults_and_legacy_configs():
-    from goaljax.config import Config, GoalConfig, RunConfig, with_defaults
+    from goaljax.config import Config, GoalConfig, RunConfig, resolve_defaults
 
-    demo = with_defaults(Config(run=RunConfig(algo="ddpg_demo")))
+    demo = resolve_defaults(Config(run=RunConfig(algo="ddpg_demo")))
     assert (demo.ddpg.random_eps, demo.ddpg.noise_eps, demo.goal.q_filter_eta) == (0.1, 0.1, "0")
     assert demo.goal.demo_in_batch is True
-    goal = with_defaults(Config())
+    goal = resolve_defaults(Config())
     assert (goal.ddpg.random_eps, goal.ddpg.noise_eps, goal.goal.q_filter_eta) == (0.3, 0.2, "0.015")
-    mine = with_defaults(Config(run=RunConfig(algo="ddpg_demo"), goal=GoalConfig(q_filter_eta="off")))
-    assert mine.goal.q_filter_eta == "off" and with_defaults(mine) == mine  # given values kept; idempotent
+    mine = resolve_defaults(Config(run=RunConfig(algo="ddpg_demo"), goal=GoalConfig(q_filter_eta="off")))
+    assert mine.goal.q_filter_eta == "off" and resolve_defaults(mine) == mine  # given values kept; idempotent
     old = goal.to_dict()
     del old["goal"]["demo_in_batch"]  # a config.json written before the setting existed
     assert Config.from_dict(old).goal.demo_in_batch is False  # what that run did

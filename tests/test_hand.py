@@ -50,7 +50,7 @@ def test_hand_reach_reward_and_goals(reach):
     clear = np.abs(np.linalg.norm(ag - g, axis=-1) - 0.01) > 1e-6
     assert np.array_equal(ours[clear], theirs[clear]) and 0 < (ours == 0).mean() < 1
     # goals: same construction as the reference's _sample_goal, compared as distributions
-    ours_g = np.asarray(jax.jit(jax.vmap(env._sample_goal))(jax.random.split(jax.random.PRNGKey(0), 2000)))
+    ours_g = np.asarray(jax.jit(jax.vmap(env.sample_goal))(jax.random.split(jax.random.PRNGKey(0), 2000)))
     theirs_g = np.stack([ref._sample_goal() for _ in range(2000)])
     same_as_init = lambda G: np.all(np.abs(G - env.initial_goal) < 1e-5, axis=1).mean()
     assert abs(same_as_init(ours_g) - same_as_init(theirs_g)) < 0.04 and 0.05 < same_as_init(ours_g) < 0.15
@@ -153,7 +153,7 @@ def test_manipulate_reset_batch_stays_finite(native_envs):
         env = native_envs(task)
         s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(1), 64))
         z = np.asarray(s.achieved_goal[:, 2])
-        assert lo < z.min() and z.max() < hi, (task, z.min(), z.max())  # REFERENCE.md §3.3 ranges
+        assert lo < z.min() and z.max() < hi, (task, z.min(), z.max())  # the reference's settled heights (docs/envs.md)
         g = np.asarray(s.desired_goal)
         np.testing.assert_allclose(np.linalg.norm(g[:, 3:], axis=1), 1.0, atol=1e-5)
         step = jax.jit(jax.vmap(env.step))

@@ -7,7 +7,7 @@ import jax
 import numpy as np
 import pytest
 
-from goaljax import expert, train, trainer
+from goaljax import expert, rundir, train, trainer
 from goaljax.config import Config, DDPGConfig, EnvConfig, RunConfig
 from goaljax.envs import make
 
@@ -80,7 +80,7 @@ def test_best_snapshots_follow_evaluations_and_resume(tmp_path, capsys):
     assert len(rows) == 10  # 5 chunks × 2 seeds
     for s in (0, 1):
         evals = [(r["success_rate"], r["chunk"]) for r in rows if r["seed"] == s]
-        assert sorted(train.snapshots(b)[s]) == sorted(sorted(evals, reverse=True)[:2])
+        assert sorted(rundir.snapshots(b)[s]) == sorted(sorted(evals, reverse=True)[:2])
     assert sorted(os.listdir(best(a))) == sorted(os.listdir(best(b)))
     for n in os.listdir(best(b)):
         info = [{k: v for k, v in json.load(open(os.path.join(best(d), n, expert.MANIFEST))).items()

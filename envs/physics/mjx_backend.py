@@ -16,7 +16,6 @@ import mujoco
 import numpy as np
 from flax import struct
 from mujoco import mjx
-from mujoco.mjx._src import support
 
 from goaljax.envs.physics.base import Backend, PhysicsSpec, Readings, check_ctrl_shapes, row_fields
 
@@ -98,7 +97,7 @@ class MjxBackend(Backend):
         site_pos = d.site_xpos[self._site_ids]
 
         def vel(point, body):
-            jp, jr = support.jac(self.mx, d, point, body)  # (nv, 3) each
+            jp, jr = mjx.jac(self.mx, d, point, body)  # (nv, 3) each
             return jp.T @ d.qvel, jr.T @ d.qvel
 
         velp, velr = jax.vmap(vel)(site_pos, self._site_bodies)

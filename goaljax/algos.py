@@ -1,0 +1,47 @@
+"""The algorithms, by ``--algo`` name: how to build each trainer around DDPG+HER.
+
+Every trainer has the same interface: ``init(key) -> carry`` and
+``chunk(carry) -> (carry, metrics)`` (``eval_every`` iterations and one evaluation),
+both pure and vmappable over seeds. ``her`` and ``ddpg`` are the ``Trainer`` itself
+(``ddpg``: no relabeling); ``goal`` and ``ddpg_demo`` wrap it and need a demonstrator.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Optional
+
+from goaljax.config import Config, resolve_defaults
+from goaljax.trainer import make_trainer
+
+WITH_DEMONSTRATOR = ("goal", "ddpg_demo")
+
+
+def needs_demonstrator(algo: str) -> bool:
+    return algo in WITH_DEMONSTRATOR
+
+
+def demonstrator_for(cfg: Config, env) -> Callable:
+    """``--expert`` resolved for the task, with the imperfect-demonstrator noise (Sec. 5.4.4)."""
+    from goaljax import expert
+
+    g = cfg.goal
+    return expert.noisy(expert.resolve(cfg.env.task, g.expert, env=env), g.demo_noise_prob, g.demo_noise_std)
+
+
+def build_trainer(cfg: Config, env, demonstrator: Optional[Callable] = None):
+    """The trainer ``cfg.run.algo`` names; for goal / ddpg_demo, ``demonstrator``
+    (``(obs, goal, key) -> action``) defaults to ``demonstrator_for(cfg, env)``."""
+    cfg = resolve_defaults(cfg)
+    base = make_trainer(cfg, env)
+    algo = cfg.run.algo
+    if not needs_demonstrator(algo):
+        return base
+    if demonstrator is None:
+        demonstrator = demonstrator_for(cfg, env)
+    if algo == "goal":
+        from goaljax.goal import make_goal_trainer
+
+        return make_goal_trainer(env, base, demonstrator)
+    from goaljax.ddpg_demo import make_ddpg_demo_trainer
+
+    return make_ddpg_demo_trainer(env, base, demonstrator)

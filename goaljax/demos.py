@@ -1,0 +1,132 @@
+"""What the algorithms with a demonstrator share: Ω (the demonstration buffer, relabeled
+within a window at sample time), demo rollouts, the Q-filter and the seed-axis cond.
+
+Ω holds whole demo episodes. A demo step i is an example for the demo's own goal (if the
+demo reached it) and for the goals achieved at s_{i+1} … s_{min(i+N, H)} (Sec. 4.1.1,
+Fig. 2): the relabel grid is sampled at train time, not materialized.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from goaljax import replay
+from goaljax.trainer import SEED_AXIS, Trainer
+
+
+@struct.dataclass
+class DemoBuffer:
+    data: replay.Episodes  # leading axis: capacity
+    ok: jax.Array  # (cap,) 1.0 if the demo reached its goal
+    size: jax.Array  # () int32
+
+
+def demo_init(cap, horizon, obs_size, goal_size, action_size) -> DemoBuffer:
+    b = replay.init(cap, horizon, obs_size, goal_size, action_size)
+    return DemoBuffer(b.data, jnp.zeros(cap, jnp.float32), jnp.zeros((), jnp.int32))
+
+
+def demo_add(om: DemoBuffer, eps: replay.Episodes, ok, mask) -> DemoBuffer:
+    """Append the episodes whose ``mask`` is set (masked triggers; the rest are dropped)."""
+    cap = om.ok.shape[0]
+    slot = jnp.where(mask, om.size + jnp.cumsum(mask.astype(jnp.int32)) - 1, cap)  # cap → dropped
+    data = jax.tree.map(lambda a, b: a.at[slot].set(b, mode="drop"), om.data, eps)
+    return DemoBuffer(data, om.ok.at[slot].set(ok, mode="drop"),
+                      jnp.minimum(om.size + mask.sum().astype(jnp.int32), cap))
+
+
+def as_replay(om: DemoBuffer) -> replay.Buffer:
+    """Ω's demos as a replay buffer (baselines' demo buffer: HER-relabeled like R)."""
+    return replay.Buffer(om.data, om.size, jnp.zeros((), jnp.int32))
+
+
+def window_valid(horizon: int, window: int, ok):
+    """Relabel grid of one demo (Fig. 2): cell (i, k) is step i with goal ag[i+k];
+    k = 0 means the demo's own goal (valid iff the demo succeeded), k ≥ 1 valid iff
+    i + k ≤ H, i.e. goals s_{i+1} … s_{min(i+N, H)}. Returns (H, N+1) float."""
+    i = jnp.arange(horizon)[:, None]
+    k = jnp.arange(window + 1)[None, :]
+    return jnp.where(k == 0, ok, (i + k <= horizon).astype(jnp.float32))
+
+
+def demo_entries(om: DemoBuffer, window: int):
+    """Number of (s, a, g) examples in Ω (each filled demo's valid relabel cells)."""
+    H = om.data.u.shape[1]
+    cells = jax.vmap(lambda ok: window_valid(H, window, ok).sum())(om.ok)
+    return jnp.sum(jnp.where(jnp.arange(om.ok.shape[0]) < om.size, cells, 0.0))
+
+
+def window_cells(horizon: int, window: int):
+    """The (i, k ≥ 1) cells of the relabel grid, a static (W, 2) table."""
+    return np.asarray([(i, k) for i in range(horizon) for k in range(1, window + 1) if i + k <= horizon],
+                      np.int32).reshape(-1, 2)
+
+
+def demo_sample(om: DemoBuffer, key, batch: int, window: int):
+    """``batch`` examples uniformly over Ω's valid relabel cells: (obs, goal, action).
+
+    A demo is drawn with probability ∝ its number of cells (ok·H own-goal cells + W
+    window cells), then one of its cells uniformly: an index < ok·H is step i with
+    the demo's own goal, the rest index the static window table (O(1) per sample)."""
+    H = om.data.u.shape[1]
+    cap = om.ok.shape[0]
+    table = jnp.asarray(window_cells(H, window))
+    own = om.ok * H  # (cap,) own-goal cells per demo (0 if it missed its goal)
+    n = jnp.where(jnp.arange(cap) < om.size, own + table.shape[0], 0.0)
+    k_d, k_c = jax.random.split(key)
+    d = jax.random.categorical(k_d, jnp.log(n + 1e-30), shape=(batch,))
+    idx = jnp.minimum(jnp.floor(jax.random.uniform(k_c, (batch,)) * n[d]), n[d] - 1).astype(jnp.int32)
+    is_own = idx < own[d]
+    cell = table[jnp.clip(idx - own[d].astype(jnp.int32), 0, table.shape[0] - 1)]
+    i = jnp.where(is_own, idx, cell[:, 0])
+    k = jnp.where(is_own, 0, cell[:, 1])
+    g = jnp.where(is_own[:, None], om.data.g[d], om.data.ag[d, jnp.minimum(i + k, H)])
+    return om.data.obs[d, i], g, om.data.u[d, i]
+
+
+def q_filter_mask(q_demo, q_pi, eta: float):
+    """Sec. 4.1's Q-filter: keep iff Q(s,f,g) > Q(s,π,g) + η|Q(s,π,g)| (the sign the text
+    and Table 2 imply; the printed formula has it the other way, see docs/goal.md)."""
+    return q_demo > q_pi + eta * jnp.abs(q_pi)
+
+
+def q_filter(nets, critic_params, eta, o, g, u_demo, u_pi):
+    """``q_filter_mask`` on normalized inputs; all rows kept when ``eta`` is None (off)."""
+    if eta is None:
+        return jnp.ones(o.shape[0], bool)
+    return q_filter_mask(nets.critic.apply(critic_params, o, g, u_demo), nets.critic.apply(critic_params, o, g, u_pi),
+                         eta)
+
+
+def demo_rollout(trainer, demonstrator, s, key):
+    """``demonstrator(obs, goal, key)`` (one example) from env states ``s`` (batched),
+    H steps: Episodes and final success."""
+    pol = jax.vmap(demonstrator)
+    eps, s_T = trainer.rollout_from(s, key, lambda o, g, k: pol(o, g, jax.random.split(k, o.shape[0])))
+    return eps, s_T.success
+
+
+def any_across_seeds(x: jax.Array) -> jax.Array:
+    """``x`` (bool) reduced with OR over the seeds of a ``vmap(..., axis_name=SEED_AXIS)``.
+
+    Outside such a vmap it is ``x`` itself (a ``lax.cond`` on it then runs as a select
+    under a plain vmap: the same result, both branches paid)."""
+    try:
+        return jax.lax.pmax(x.astype(jnp.int32), SEED_AXIS) > 0
+    except NameError:  # not under the named seed vmap
+        return x
+
+
+def chunk_around(base: Trainer, iteration, c, extra: Callable):
+    """``eval_every`` iterations of a carry that wraps the DDPG one (``c.base``), then the
+    deterministic evaluation, plus ``extra(c)`` metrics: the chunk of GoAL and DDPG+Demo."""
+    c, m = jax.lax.scan(iteration, c, None, base.cfg.run.eval_every)
+    b = c.base
+    key, k_eval = jax.random.split(b.key)
+    m = {**m, "eval_success": base.evaluate(b, k_eval), **extra(c)}
+    return c.replace(base=b.replace(key=key)), m
