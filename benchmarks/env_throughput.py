@@ -113,7 +113,7 @@ def main(argv=None):
     p.add_argument("--threads", type=int, default=0, help="native thread pool (0: all CPUs)")
     p.add_argument("--variants", default="native/reference,native/pruned,mjx/pruned")
     p.add_argument("--mjx_envs", default="1,32",
-                   help="num_envs for mjx (XLA:CPU deadlocked on 2 cores with 256 MJX envs; see README)")
+                   help="num_envs for mjx (XLA:CPU deadlocked on 2 cores with 256 MJX envs; see README, Known problems)")
     args = p.parse_args(argv)
     threads = args.threads or os.cpu_count()
     sizes = [int(x) for x in args.envs.split(",")]

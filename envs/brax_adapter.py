@@ -8,10 +8,13 @@ object position) for finished episodes. Use :func:`wrap_for_brax_training` as th
 agents' ``wrap_env_fn``::
 
     from brax.training.agents.ppo import train as ppo
-    ppo.train(BraxGoalEnv(make("fetch_reach")), ..., wrap_env_fn=wrap_for_brax_training)
+    with brax_training_compat():  # brax 0.14 calls a function jax 0.10 removed
+        ppo.train(BraxGoalEnv(make("fetch_reach")), ..., wrap_env_fn=wrap_for_brax_training)
 """
 
 from __future__ import annotations
+
+import contextlib
 
 import jax
 import jax.numpy as jnp
@@ -21,29 +24,32 @@ from brax.envs.wrappers.training import EpisodeWrapper, VmapWrapper
 from goaljax.envs.base import GoalEnv
 
 
-def ensure_brax_training_compat() -> None:
-    """brax 0.14.2's agents call ``jax.device_put_replicated``, which jax 0.10 removed.
+@contextlib.contextmanager
+def brax_training_compat():
+    """Run brax 0.14.2's training agents under jax 0.10 (``with brax_training_compat(): ppo.train(...)``).
 
-    Restore it as the replacement JAX's migration notes give (a leading device axis);
-    nothing is changed where the function still exists.
+    brax's agents call ``jax.device_put_replicated``, which jax 0.10 removed. Inside the
+    block it exists again, as JAX's migration notes give it (a leading device axis);
+    on leaving, jax is as it was. Nothing is changed where the function still exists.
     """
-    try:
-        jax.device_put_replicated  # noqa: B018
+    if hasattr(jax, "device_put_replicated"):
+        yield
         return
-    except AttributeError:
-        pass
 
     def device_put_replicated(x, devices):
         n = len(devices)
         return jax.tree.map(lambda a: jax.device_put(jnp.stack([jnp.asarray(a)] * n), devices[0]), x)
 
     jax.device_put_replicated = device_put_replicated
+    try:
+        yield
+    finally:
+        del jax.device_put_replicated
 
 
 class BraxGoalEnv(Env):
     def __init__(self, env: GoalEnv):
         self.goal_env = env
-        ensure_brax_training_compat()
 
     def _wrap(self, s, reward, info=None, metrics=None) -> State:
         return State(

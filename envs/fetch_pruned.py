@@ -5,7 +5,7 @@ explodes with kinematic-chain depth; the Fetch arm is a 10-deep chain (docs/envs
 the reference, the arm is dragged by the weld between ``robot0:mocap`` and
 ``robot0:gripper_link``; here the gripper subtree (gripper link, both fingers, the
 ``robot0:grip`` site) becomes a free body pulled by the same weld, so the chain is at
-most 2 deep. What changes, and is measured (README, benchmarks/fetch_tracking.py):
+most 2 deep. What changes, and is measured (docs/envs.md, benchmarks/fetch_models.py):
 
 * no arm inertia, joint damping or joint limits behind the gripper: the weld alone
   carries the gripper's weight (the fingers weigh 4 kg each) and its motion;
@@ -14,7 +14,7 @@ most 2 deep. What changes, and is measured (README, benchmarks/fetch_tracking.py
   reference's own contact parameters: fingers–object, fingers–table, object–table,
   and fingers/object–floor; the finger–finger exclude is kept;
 * solver: Newton, ``iterations = 20``, ``ls_iterations = 10`` instead of 100 / 50
-  (the constraint set is small; measured tracking in the README).
+  (the constraint set is small; measured tracking in docs/envs.md).
 
 Initial state: the reference's settled state mapped onto the pruned model (gripper
 pose and velocity, finger and object joints), so paired episodes start identically.

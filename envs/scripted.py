@@ -122,7 +122,7 @@ def hand_reach(obs, goal):
     the simulated best held ctrl, a polynomial in the thumb goal's offset from the family's
     mean). The family is read off the goal: the finger whose target left its initial
     position (none: all back to initial). Open loop: ``obs`` is not read (fingertip
-    feedback through the family's mean Jacobian made it worse: README)."""
+    feedback through the family's mean Jacobian made it worse: docs/experts.md)."""
     del obs
     M = _hand_reach_model()
     W, ref = jnp.asarray(M["W"]), jnp.asarray(M["ref"])  # numpy cached, not traced values

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from goaljax.envs import make
-from goaljax.envs.brax_adapter import BraxGoalEnv, wrap_for_brax_training
+from goaljax.envs.brax_adapter import BraxGoalEnv, brax_training_compat, wrap_for_brax_training
 
 
 def test_goal_aware_autoreset_resamples_goals():
@@ -30,11 +30,16 @@ def test_brax_ppo_runs_on_our_task():
     from brax.training.agents.ppo import train as ppo
 
     seen = []
-    _, params, metrics = ppo.train(
-        BraxGoalEnv(make("fetch_reach", "native")), num_timesteps=2_000, episode_length=50,
-        num_envs=8, num_eval_envs=8, batch_size=8, num_minibatches=2, unroll_length=5,
-        num_updates_per_batch=1, num_evals=2, wrap_env_fn=wrap_for_brax_training,
-        progress_fn=lambda step, m: seen.append((step, m)), seed=0,
-    )
+    had = hasattr(jax, "device_put_replicated")
+    env = BraxGoalEnv(make("fetch_reach", "native"))
+    assert hasattr(jax, "device_put_replicated") == had  # building the adapter patches nothing
+    with brax_training_compat():
+        _, params, metrics = ppo.train(
+            env, num_timesteps=2_000, episode_length=50,
+            num_envs=8, num_eval_envs=8, batch_size=8, num_minibatches=2, unroll_length=5,
+            num_updates_per_batch=1, num_evals=2, wrap_env_fn=wrap_for_brax_training,
+            progress_fn=lambda step, m: seen.append((step, m)), seed=0,
+        )
+    assert hasattr(jax, "device_put_replicated") == had  # and jax is as it was afterwards
     assert seen and seen[-1][0] >= 2_000
     assert np.isfinite(float(seen[-1][1]["eval/episode_reward"]))

@@ -74,8 +74,9 @@ def test_nested_vmap_seeds_over_envs(native_envs):
 
 
 def test_scripted_success_native(native_envs):
+    """Measured (seed 2, 128 episodes): reach, push, pick & place 1.00; slide 0.34."""
     rates = {}
-    for task, floor in [("fetch_reach", 0.95), ("fetch_push", 0.9), ("fetch_pick_place", 0.9), ("fetch_slide", 0.0)]:
+    for task, floor in [("fetch_reach", 0.95), ("fetch_push", 0.9), ("fetch_pick_place", 0.9), ("fetch_slide", 0.25)]:
         env = native_envs(task)
         s, _ = rollout(env, jax.random.PRNGKey(2), 128, controller(task))
         rates[task] = float(np.mean(s.success))

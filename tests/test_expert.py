@@ -63,8 +63,10 @@ def test_save_overwrites_atomically(tmp_path):
 
 
 def test_shipped_experts_load_and_report_success():
+    from goaljax.envs import list_tasks
+
     shipped = ex.available()
-    assert "fetch_reach" in shipped
+    assert shipped == sorted(list_tasks())  # every task ships one (the parametrized test below runs them all)
     for t in shipped:
         m = json.load(open(os.path.join(ex.shipped_path(t), ex.MANIFEST)))
         for k in ("algo", "trained_env_steps", "seed", "train_wall_s", "physics", "model", "command", "success"):
@@ -75,14 +77,19 @@ def test_shipped_experts_load_and_report_success():
 
 
 @pytest.mark.timeout(600)
-@pytest.mark.parametrize("task", ex.available())
+@pytest.mark.parametrize("task", ["fetch_reach", "fetch_push", "fetch_pick_place", "fetch_slide", "hand_reach",
+                                  "hand_block", "hand_egg", "hand_pen", "point2d"])
 def test_shipped_expert_matches_its_manifest(task, native_envs):
     """Each shipped expert, run in the graph on 64 fresh goals, succeeds as often as its
-    manifest says (1000 goals) within 0.2 (over 3 binomial SDs at 64 episodes)."""
+    manifest says (1000 goals) within 3.5 binomial SDs at 64 episodes (p taken in
+    [0.01, 0.99]) plus 0.02: 0.06 for a 1.000 expert, 0.19 at 0.5, 0.04 at 0.002, so a
+    broken copy of a good expert fails."""
     env = native_envs(task)
     m = json.load(open(os.path.join(ex.shipped_path(task), ex.MANIFEST)))
+    p = m["success"]["rate"]
+    tol = 3.5 * np.sqrt(np.clip(p, 0.01, 0.99) * (1 - np.clip(p, 0.01, 0.99)) / 64) + 0.02
     rate = ex.success_rate(env, ex.load(task, env=env), 64, seed=777)
-    assert abs(rate - m["success"]["rate"]) < 0.2, (task, rate, m["success"]["rate"])
+    assert abs(rate - p) < tol, (task, rate, p, tol)
 
 
 def test_reach_expert_succeeds_in_graph(native_envs):
@@ -163,9 +170,22 @@ def test_export_from_a_run_and_never_replace_a_better_expert(tmp_path, capsys):
     assert man["task"] == "point2d" and man["seed"] in (0, 1) and man["trained_env_steps"] == 1600
     e = ex.load("point2d", out)
     assert e.hidden == 32 and e.manifest["success"]["episodes"] == 50
-    # export's scorer (compiled once, parameters as an argument) gives success_rate's number
+    # export's scorer (compiled once, parameters as an argument) gives success_rate's number ...
     from goaljax.envs import make
-    assert man["success"]["rate"] == ex.success_rate(make("point2d"), e, 50, seed=20_000)
+    env = make("point2d")
+    assert man["success"]["rate"] == ex.success_rate(env, e, 50, seed=20_000)
+    # ... and both count what a NumPy rollout of the exported actor on the same goals counts
+    # (point2d: p <- clip(p + 0.05 clip(a, -1, 1), -1, 1), success ||p - g|| < 0.05 after H steps)
+    goals = np.asarray(jax.vmap(env.reset)(jax.random.split(jax.random.split(jax.random.PRNGKey(20_000))[1],
+                                                            50)).desired_goal)
+    params = jax.tree.map(np.asarray, e.params)
+    p = np.zeros((50, 2), np.float32)
+    for _ in range(env.episode_length):
+        p = np.clip(p + np.float32(0.05) * np.clip(_numpy_actor(params, p, goals), -1, 1), -1, 1).astype(np.float32)
+    final = ex.final_states(env, e, jax.random.split(jax.random.PRNGKey(20_000))[1], 50)
+    np.testing.assert_allclose(np.asarray(final.achieved_goal), p, atol=1e-4)  # the same episodes
+    by_numpy = float((np.linalg.norm(p - goals, axis=-1) < 0.05).mean())
+    assert abs(man["success"]["rate"] - by_numpy) <= 1 / 50, (man["success"]["rate"], by_numpy)
     # an expert that measured better is kept unless forced
     mp = os.path.join(out, ex.MANIFEST)
     m = json.load(open(mp))

@@ -295,8 +295,9 @@ def test_algorithm_dependent_defaults_and_legacy_configs():
 @pytest.mark.timeout(600)
 def test_point2d_goal_end_to_end_spends_queries_and_succeeds(tmp_path, capsys):
     """GoAL with the scripted point2d demonstrator, strong imitation (λ2 = 1, no Q-filter):
-    measured 0.98 success at 8,000 env steps and 1.00 at 10,000 (seed 0); DDPG+HER alone
-    is at ~0.05 there (README)."""
+    measured 0.98 success at 8,000 env steps and 1.00 at 10,000 (seed 0); DDPG+HER alone,
+    same seed and settings, is below 0.1 there (experiments/results/point2d_her: 0.00-0.06
+    per seed at 4k-12k)."""
     import json
     import os
 
@@ -317,3 +318,9 @@ def test_point2d_goal_end_to_end_spends_queries_and_succeeds(tmp_path, capsys):
 
     out = str(tmp_path / "cov.png")
     assert plot.main([d, "--coverage", "-o", out]) == 0 and open(out, "rb").read(4) == b"\x89PNG"
+    # the same run without the demonstrator: DDPG+HER has not learned point2d by 10k steps
+    h = str(tmp_path / "her")
+    assert train.main(["--task", "point2d", "--algo", "her", "--total_env_steps", "10000", "--eval_every", "5",
+                       "--logdir", h]) == 0
+    her = [json.loads(line)["success_rate"] for line in open(os.path.join(h, "metrics.jsonl"))]
+    assert max(her[-2:]) < 0.5 <= max(r["success_rate"] for r in rows[-2:]), her

@@ -135,13 +135,13 @@ def test_manipulate_reward_per_sample_and_symmetric_option(task, native_envs):
         np.testing.assert_allclose(ours_pos, d_pos, atol=1e-5)
         np.testing.assert_allclose(ours_rot, d_rot, atol=2e-3)
     # q and −q: different rotations by default (as the reference), the same with the option
-    from goaljax.envs.hand import HandManipulateEnv
+    from goaljax.envs import make
 
     a = jnp.asarray([1.0, 0.9, 0.2, 0.5, 0.5, 0.5, 0.5])
     b = a.at[3:].multiply(-1.0)
     assert float(env.is_success(a, b)) == 0.0 and float(env.goal_distances(a, b)[1]) == pytest.approx(2 * np.pi, abs=1e-3)
-    sym = object.__new__(HandManipulateEnv)
-    sym.__dict__.update({**env.__dict__, "rotation_symmetric": True})
+    sym = make(task, "native", rotation_symmetric=True)
+    assert float(sym.compute_reward(a, b)) == 0.0 and float(env.compute_reward(a, b)) == -1.0
     assert float(sym.is_success(a, b)) == 1.0 and float(sym.goal_distances(a, b)[1]) < 1e-3
     assert float(sym.is_success(a, a)) == 1.0
 
@@ -149,6 +149,9 @@ def test_manipulate_reward_per_sample_and_symmetric_option(task, native_envs):
 @pytest.mark.timeout(300)
 def test_manipulate_reset_batch_stays_finite(native_envs):
     """64 envs: resets on the palm, random actions for a full episode, nothing explodes."""
+    # measured after the episode (seed 2): block within 6.5 cm of the palm's xy, z 0.141-0.187
+    # (none falls); pen within 9.8 cm, z down to -0.192 (the floor: most fall)
+    after = {"hand_block": (0.15, 0.04), "hand_pen": (0.2, -0.21)}
     for task, (lo, hi) in {"hand_block": (0.155, 0.19), "hand_pen": (0.135, 0.16)}.items():
         env = native_envs(task)
         s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(1), 64))
@@ -164,7 +167,9 @@ def test_manipulate_reset_batch_stays_finite(native_envs):
         s, _ = jax.lax.scan(run, s, jax.random.split(jax.random.PRNGKey(2), env.episode_length))
         obs = np.asarray(s.obs)
         assert np.isfinite(obs).all() and bool(np.asarray(s.info["physics_ok"]).all())
-        assert np.abs(np.asarray(s.achieved_goal[:, :3]) - np.array([1.0, 0.87, 0.0])).max() < 1.0  # near the hand or floor
+        ag = np.asarray(s.achieved_goal[:, :3])
+        xy, z_min = after[task]
+        assert np.abs(ag[:, :2] - np.array([1.0, 0.87])).max() < xy and z_min < ag[:, 2].min() and ag[:, 2].max() < 0.3
 
 
 @pytest.mark.timeout(900)
@@ -197,8 +202,9 @@ def test_pruned_mjx_tracks_native_full_episode(task):
     gap = np.abs(ag_n[:5, :, :3] - ag_m[:5, :, :3]).max()
     print(task, "object position gap over 5 steps (m):", gap)
     assert gap < 3e-3, gap
-    for ag in (ag_n, ag_m):  # near the hand, or on the floor below it
-        assert np.abs(ag[..., :2] - np.array([1.0, 0.87])).max() < 0.5 and ag[..., 2].min() > -0.05
+    for ag in (ag_n, ag_m):  # on the palm the whole episode (measured: xy within 4.5 cm, z 0.133-0.195)
+        assert np.abs(ag[..., :2] - np.array([1.0, 0.87])).max() < 0.1
+        assert 0.04 < ag[..., 2].min() and ag[..., 2].max() < 0.3
 
 
 @pytest.mark.timeout(600)
@@ -259,172 +265,3 @@ def test_pruned_egg_mesh_stand_in():
     np.testing.assert_allclose(k, k[0], rtol=1e-9)
     assert 1.0 < k[0] < 1.06
     mjx.put_model(m)  # loads (the reference egg does not)
-
-
-@pytest.mark.timeout(120)
-def test_hand_reach_reachability_bound(reach):
-    """The IK lower bound: 0 at the initial fingertips, a goal moved out of reach keeps its
-    distance, and goal_types names the finger a thumb goal moves (hand-made goals)."""
-    from experiments.hand_reach_reachability import Kinematics, goal_types
-
-    kin = Kinematics(reach)
-    init = np.asarray(reach.initial_goal, np.float64)
-    dist, per_tip, q = kin.solve(init, [kin.q0])
-    assert dist < 1e-6 and q is not None
-    far = init + np.tile([0.0, 0.0, 0.3], 5)  # 30 cm above every fingertip: beyond the fingers' span
-    dist, per_tip, _ = kin.solve(far, [kin.q0])
-    assert dist > 0.2 and per_tip.shape == (5,)
-    moved = init.reshape(5, 3).copy()
-    moved[[2, 4]] += 0.01  # thumb and ring finger
-    assert goal_types(reach, np.stack([init, moved.reshape(15)])).tolist() == [-1, 2]
-
-
-def test_hand_manipulate_breakdown_halves():
-    """The breakdown's halves on hand-made final states: at the goal, 2 cm off, 0.2 rad off, fallen."""
-    from experiments.hand_manipulate_breakdown import halves
-    from goaljax.envs.hand import HandManipulateEnv
-    from goaljax.envs.rotations import quat_from_angle_and_axis
-
-    env = HandManipulateEnv.__new__(HandManipulateEnv)  # distances need no model
-    env.ignore_z, env.rotation_symmetric, env.distance_threshold = False, False, 0.01
-    goal = np.array([1.0, 0.87, 0.17, 1.0, 0.0, 0.0, 0.0])
-    turned = np.asarray(quat_from_angle_and_axis(0.2, np.array([0.0, 1.0, 0.0])))
-    ach = np.stack([goal, goal + [0.02, 0, 0, 0, 0, 0, 0], np.r_[goal[:3], turned],
-                    np.r_[1.0, 0.87, -0.15, goal[3:]]])
-    r = halves(env, ach, np.tile(goal, (4, 1)))
-    assert (r["pos_ok"], r["rot_ok"], r["both"], r["dropped"]) == (0.5, 0.75, 0.25, 0.25)
-    assert abs(r["d_rot"] - 0.0) < 1e-6  # median of 0, 0, 0.2, 0
-
-
-@pytest.mark.timeout(300)
-def test_hand_reach_scripted_matches_numpy_and_solves_ring_goals(reach):
-    """The scripted demonstrator's action equals a NumPy evaluation of its fitted model
-    (family read off the goal, features(thumb goal − ref) @ W, ctrl → action), and held for an
-    episode it meets goals of every family, thumb–ring included (the trained expert meets
-    none of those: experiments/results/hand_reach_breakdown.md)."""
-    from experiments.hand_reach_reachability import goal_types
-    from goaljax.envs.scripted import HAND_REACH_DEMO, controller
-
-    pol = controller("hand_reach")
-    s = jax.vmap(reach.reset)(jax.random.split(jax.random.PRNGKey(4), 64))
-    act = np.asarray(jax.jit(jax.vmap(pol))(s.obs, s.desired_goal))
-    g = np.asarray(s.desired_goal, np.float64)
-    kind = goal_types(reach, g)
-    M = np.load(HAND_REACH_DEMO)
-    ref = np.empty((64, 20))
-    for i, (goal, f) in enumerate(zip(g, kind)):
-        if f < 0:
-            ctrl = M["c_init"]
-        else:
-            d = (goal.reshape(5, 3)[4] - M["ref"][f]) / 0.005
-            feats = [1.0, *d] + ([d[i] * d[j] for i in range(3) for j in range(i, 3)] if M["degree"] >= 2 else []) \
-                + ([d[i] * d[j] * d[k] for i in range(3) for j in range(i, 3) for k in range(j, 3)] if M["degree"] == 3 else [])
-            ctrl = np.asarray(feats) @ M["W"][f]
-        ref[i] = np.clip((ctrl - (M["ctrl_hi"] + M["ctrl_lo"]) / 2) / ((M["ctrl_hi"] - M["ctrl_lo"]) / 2), -1, 1)
-    np.testing.assert_allclose(act, ref, atol=1e-5)
-    assert set(kind.tolist()) == {-1, 0, 1, 2, 3}
-
-    def step(s, _):
-        return jax.vmap(reach.step)(s, jax.vmap(pol)(s.obs, s.desired_goal)), None
-
-    s, _ = jax.jit(lambda s: jax.lax.scan(step, s, None, reach.episode_length))(s)
-    ok = np.asarray(s.success) > 0
-    assert ok.mean() >= 0.4, ok.mean()
-    assert ok[kind == 2].any() and ok[kind == -1].all(), (kind, ok)
-
-
-def test_hand_reach_features_and_lift():
-    """Degree-3 features of a hand-computed offset; lifting a model to a higher degree gives
-    the same ctrl for any goal (zero rows for the appended terms) and refuses to lower it."""
-    from experiments.hand_reach_demo import lift
-    from goaljax.envs.scripted import HAND_REACH_JITTER, hand_reach_features
-
-    phi = hand_reach_features(np.array([1.0, 2.0, -1.0]) * HAND_REACH_JITTER, 3)
-    np.testing.assert_allclose(phi, [1, 1, 2, -1, 1, 2, -1, 4, -2, 1,
-                                     1, 2, -1, 4, -2, 1, 8, -4, 2, -1], atol=1e-12)
-    rng = np.random.default_rng(1)
-    model = {"W": rng.normal(size=(4, 10, 20)), "degree": np.asarray(2), "ref": np.zeros((4, 3))}
-    up = lift(model, 3)
-    assert up["W"].shape == (4, 20, 20) and int(up["degree"]) == 3
-    delta = rng.normal(scale=0.01, size=(7, 3))
-    for f in range(4):
-        np.testing.assert_allclose(hand_reach_features(delta, 3) @ up["W"][f], hand_reach_features(delta, 2) @ model["W"][f])
-    with pytest.raises(ValueError, match="cannot lower a degree-3 model to degree 2"):
-        lift(up, 2)
-
-
-def test_hand_reach_demo_refine_rejects_bad_options_before_any_work(tmp_path):
-    from experiments.hand_reach_demo import main
-    from goaljax.envs.scripted import HAND_REACH_DEMO
-
-    with pytest.raises(SystemExit, match="--types must list finger families among 0,1,2,3"):
-        main(["--refine", "--types=5", "--out", HAND_REACH_DEMO])
-    with pytest.raises(SystemExit, match="no model at --out"):
-        main(["--refine", "--out", str(tmp_path / "none.npz")])
-    have = int(np.load(HAND_REACH_DEMO)["degree"])
-    if have > 1:
-        with pytest.raises(SystemExit, match=f"--degree 1 is below the model's {have}"):
-            main(["--refine", "--degree", "1", "--out", HAND_REACH_DEMO])
-
-
-@pytest.mark.timeout(120)
-def test_hand_reach_demo_fit_and_hold(reach):
-    """fit recovers an exact linear / quadratic ctrl(thumb goal) per family and skips far-off
-    samples; Hold of the fitted all-back-to-initial ctrl leaves the fingertips within 1 mm of home."""
-    from experiments.hand_reach_demo import Hold, fit
-    from goaljax.envs.scripted import HAND_REACH_DEMO, hand_reach_features
-
-    rng = np.random.default_rng(0)
-    c0, B0, Q0 = rng.normal(size=(4, 20)), rng.normal(size=(4, 20, 3)), rng.normal(size=(4, 20, 3))
-    home = np.asarray(reach.initial_goal)
-    rows = {"finger": [-1], "goal": [home], "ctrl": [np.zeros((2, 20))], "dist": [0.0]}
-    for f in range(4):
-        for k in range(21):
-            goal = home + rng.normal(scale=0.005, size=15)
-            th = goal.reshape(5, 3)[4]
-            far = k == 20  # unreachable: must not enter the fit
-            rows["finger"].append(f), rows["goal"].append(goal), rows["dist"].append(0.05 if far else 0.005)
-            lin = c0[f] + B0[f] @ th
-            rows["ctrl"].append(np.full((2, 20), 99.0) if far else np.stack([lin, lin + Q0[f] @ th ** 2]))
-    s = {k: np.asarray(v) for k, v in rows.items()}
-    for deg in (1, 2):
-        m = fit(reach, {**s, "ctrl": s["ctrl"][:, deg - 1]}, degree=deg)
-        for f in range(4):
-            sel = (s["finger"] == f) & (s["dist"] < 0.01)
-            th = s["goal"][sel].reshape(-1, 5, 3)[:, 4]
-            pred = hand_reach_features(th - m["ref"][f], deg) @ m["W"][f]
-            np.testing.assert_allclose(pred, s["ctrl"][sel, deg - 1], atol=1e-6)
-    with pytest.raises(ValueError, match="family rf: 0 samples"):
-        fit(reach, {**s, "ctrl": s["ctrl"][:, 0], "finger": np.where(s["finger"] == 2, 0, s["finger"])})
-    _, tips = Hold(reach)(np.load(HAND_REACH_DEMO)["c_init"])
-    assert np.linalg.norm(tips - np.asarray(reach.initial_goal)) < 1e-3
-
-
-@pytest.mark.timeout(300)
-def test_hand_reach_demo_refine_recovers_a_perturbed_model(reach):
-    """Levenberg–Marquardt on the held-ctrl fingertip error: from the shipped mf model with
-    its constant term knocked off by 0.15 rad (success on these goals falls to ~0), three
-    iterations bring most goals back under 1 cm. A wrongly assembled Jacobian (J_c ⊗ φ)
-    gives steps that do not lower the cost, which refine rejects, so the model would stay put."""
-    from experiments.hand_reach_demo import Hold, refine
-    from experiments.hand_reach_reachability import sample_goals
-    from goaljax.envs.scripted import HAND_REACH_DEMO, hand_reach_features
-
-    model = dict(np.load(HAND_REACH_DEMO))
-    goals, kind = sample_goals(reach, 8, 64)
-    sel = np.where(kind == 1)[0][:6]
-    goals, kind = goals[sel], kind[sel]
-    W = model["W"].copy()
-    W[1, 0] += 0.15 * np.sign(np.random.default_rng(0).normal(size=20))
-    hold = Hold(reach)
-
-    def success(m):
-        th = goals.reshape(-1, 5, 3)[:, 4] - m["ref"][1]
-        c = np.clip(hand_reach_features(th, int(m["degree"])) @ m["W"][1], m["ctrl_lo"], m["ctrl_hi"])
-        return np.mean([np.linalg.norm(hold(ci)[1] - g) < 0.01 for ci, g in zip(c, goals)])
-
-    bad = {**model, "W": W}
-    assert success(bad) <= 0.2
-    out = refine(bad, goals, kind, iters=3, workers=2, families=[1], log=lambda *_: None)
-    assert success(out) >= 0.6
-    np.testing.assert_array_equal(out["W"][[0, 2, 3]], W[[0, 2, 3]])  # other families untouched

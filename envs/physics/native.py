@@ -193,6 +193,13 @@ class NativeBackend(Backend):
 
                 ok = sim.run(go)
                 kin_rows = holder.get("kin")
+            # MuJoCo resets a simulation whose state is or goes bad (NaN/Inf/huge qpos, qvel
+            # or qacc: a warning, not an error) and steps on from qpos0, so the result is
+            # finite: flag a bad input row, and a reset mid-step by its clock, which then
+            # did not advance by exactly n_substeps timesteps (a reset on the very first
+            # substep of an episode at t = 0 is the one case this cannot see)
+            advanced = sim.state[:, 0] - rows[:, 0]
+            ok = ok & np.isfinite(rows).all(-1) & (np.abs(advanced - spec.n_substeps * m.opt.timestep) < 1e-8)
             return self._readout(sim, kin_rows, ok, lead)
 
     def _readout(self, sim: "_Sim", kin_rows, ok, lead):
