@@ -21,7 +21,7 @@ from flax import struct
 
 from goaljax import replay
 from goaljax.config import number_or_off
-from goaljax.demos import DemoBuffer, as_replay, chunk_around, demo_add, demo_init, demo_rollout, demo_sample, q_filter
+from goaljax.demos import AroundDDPG, DemoBuffer, as_replay, demo_add, demo_init, demo_sample, q_filter
 from goaljax.trainer import TRACE_COUNT, Carry, Trainer
 
 
@@ -32,26 +32,12 @@ class DemoCarry:
 
 
 @dataclasses.dataclass(frozen=True)
-class DemoTrainer:
+class DemoTrainer(AroundDDPG):
     """DDPG+Demo around the DDPG+HER ``Trainer`` (same init/chunk interface)."""
 
-    base: Trainer
-    demonstrator: Callable  # (obs, goal, key) -> action, single example
     num_demos: int
     window: int  # Ω's relabel window (--no-demo_in_batch only)
     eta: Optional[float]  # None: no Q-filter
-
-    @property
-    def cfg(self):
-        return self.base.cfg
-
-    @property
-    def gc(self):
-        """The demo settings (``cfg.goal``)."""
-        return self.base.cfg.goal
-
-    def demo_rollout(self, s, key):
-        return demo_rollout(self.base, self.demonstrator, s, key)
 
     def init(self, key) -> DemoCarry:
         e = self.base.env
@@ -110,7 +96,7 @@ class DemoTrainer:
         return c, {"train_success": s_T.success.mean(), **losses}
 
     def chunk(self, c: DemoCarry):
-        return chunk_around(self.base, self.iteration, c, lambda c: {"queries_used": jnp.zeros((), jnp.int32)})
+        return self.chunk_of(c, lambda c: {"queries_used": jnp.zeros((), jnp.int32)})
 
 
 def make_ddpg_demo_trainer(env, base: Trainer, demonstrator: Callable) -> DemoTrainer:

@@ -1,5 +1,6 @@
 """What the algorithms with a demonstrator share: Ω (the demonstration buffer, relabeled
-within a window at sample time), demo rollouts, the Q-filter and the seed-axis cond.
+within a window at sample time), the Q-filter, the seed-axis cond, and ``AroundDDPG``
+(the wrapped DDPG+HER trainer, demo rollouts and the chunk).
 
 Ω holds whole demo episodes. A demo step i is an example for the demo's own goal (if the
 demo reached it) and for the goals achieved at s_{i+1} … s_{min(i+N, H)} (Sec. 4.1.1,
@@ -8,6 +9,7 @@ Fig. 2): the relabel grid is sampled at train time, not materialized.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Callable
 
 import jax
@@ -103,14 +105,6 @@ def q_filter(nets, critic_params, eta, o, g, u_demo, u_pi):
                          eta)
 
 
-def demo_rollout(trainer, demonstrator, s, key):
-    """``demonstrator(obs, goal, key)`` (one example) from env states ``s`` (batched),
-    H steps: Episodes and final success."""
-    pol = jax.vmap(demonstrator)
-    eps, s_T = trainer.rollout_from(s, key, lambda o, g, k: pol(o, g, jax.random.split(k, o.shape[0])))
-    return eps, s_T.success
-
-
 def any_across_seeds(x: jax.Array) -> jax.Array:
     """``x`` (bool) reduced with OR over the seeds of a ``vmap(..., axis_name=SEED_AXIS)``.
 
@@ -122,11 +116,33 @@ def any_across_seeds(x: jax.Array) -> jax.Array:
         return x
 
 
-def chunk_around(base: Trainer, iteration, c, extra: Callable):
-    """``eval_every`` iterations of a carry that wraps the DDPG one (``c.base``), then the
-    deterministic evaluation, plus ``extra(c)`` metrics: the chunk of GoAL and DDPG+Demo."""
-    c, m = jax.lax.scan(iteration, c, None, base.cfg.run.eval_every)
-    b = c.base
-    key, k_eval = jax.random.split(b.key)
-    m = {**m, "eval_success": base.evaluate(b, k_eval), **extra(c)}
-    return c.replace(base=b.replace(key=key)), m
+@dataclasses.dataclass(frozen=True)
+class AroundDDPG:
+    """What GoAL and DDPG+Demo share: the DDPG+HER ``Trainer`` they wrap (their carry
+    holds its carry as ``base``), the frozen demonstrator, and the chunk."""
+
+    base: Trainer
+    demonstrator: Callable  # (obs, goal, key) -> action, single example
+
+    @property
+    def cfg(self):
+        return self.base.cfg
+
+    @property
+    def gc(self):
+        """The GoAL / demonstration settings (``cfg.goal``)."""
+        return self.base.cfg.goal
+
+    def demo_rollout(self, s, key):
+        """The demonstrator from env states ``s`` (batched), H steps: Episodes and final success."""
+        pol = jax.vmap(self.demonstrator)
+        eps, s_T = self.base.rollout_from(s, key, lambda o, g, k: pol(o, g, jax.random.split(k, o.shape[0])))
+        return eps, s_T.success
+
+    def chunk_of(self, c, extra: Callable):
+        """``eval_every`` iterations, then the deterministic evaluation, plus ``extra(c)`` metrics."""
+        c, m = jax.lax.scan(self.iteration, c, None, self.cfg.run.eval_every)
+        b = c.base
+        key, k_eval = jax.random.split(b.key)
+        m = {**m, "eval_success": self.base.evaluate(b, k_eval), **extra(c)}
+        return c.replace(base=b.replace(key=key)), m

@@ -47,8 +47,8 @@ from flax import struct
 
 from goaljax import ddpg, replay
 from goaljax.config import number_or_off
-from goaljax.demos import (DemoBuffer, any_across_seeds, as_replay, chunk_around, demo_add, demo_entries,
-                           demo_init, demo_rollout, demo_sample, q_filter)
+from goaljax.demos import (AroundDDPG, DemoBuffer, any_across_seeds, as_replay, demo_add, demo_entries, demo_init,
+                           demo_sample, q_filter)
 from goaljax.imitator import Imitator
 from goaljax.trainer import TRACE_COUNT, Carry, Trainer, check_shape
 
@@ -78,25 +78,14 @@ def lambda2_at(gc, episodes):
 
 
 @dataclasses.dataclass(frozen=True)
-class GoalTrainer:
+class GoalTrainer(AroundDDPG):
     """GoAL around the DDPG+HER ``Trainer`` (same init/chunk interface)."""
 
-    base: Trainer
-    demonstrator: Callable  # (obs, goal, key) -> action, single example
     imitator: Imitator
     threshold: float
     budget: int
     window: int
     eta: Optional[float]  # None: no Q-filter
-
-    @property
-    def cfg(self):
-        return self.base.cfg
-
-    @property
-    def gc(self):
-        """The GoAL settings (``cfg.goal``)."""
-        return self.base.cfg.goal
 
     # ----- setup -------------------------------------------------------------------
     def init(self, key) -> GoalCarry:
@@ -147,9 +136,6 @@ class GoalTrainer:
         return self.imitator.confidence_of(c.imitator, no, ng, key)
 
     # ----- score and query ----------------------------------------------------------------
-    def demo_rollout(self, s, key):
-        return demo_rollout(self.base, self.demonstrator, s, key)
-
     def score_and_query(self, c: GoalCarry, eps: replay.Episodes, s_T, key):
         gc = self.gc
         e = self.base.env
@@ -276,7 +262,7 @@ class GoalTrainer:
         return c, m
 
     def chunk(self, c: GoalCarry):
-        return chunk_around(self.base, self.iteration, c, lambda c: {"queries_used": self.budget - c.budget_left})
+        return self.chunk_of(c, lambda c: {"queries_used": self.budget - c.budget_left})
 
 
 def make_goal_trainer(env, base: Trainer, demonstrator: Callable) -> GoalTrainer:
