@@ -28,7 +28,7 @@ class _Ours:
         from goaljax.envs import make
         from goaljax.trainer import make_trainer
 
-        cfg = Config(EnvConfig(task=task, num_envs=8, num_threads=threads), DDPGConfig(buffer_episodes=2000),
+        cfg = Config(EnvConfig(task=task, num_envs=8, num_threads=threads), DDPGConfig(buffer_episodes=2000, batch_size=256, n_batches=40),
                      RunConfig(algo="her", eval_every=1))
         self.env = make(task, "native", num_threads=threads)
         tr = make_trainer(cfg, self.env)

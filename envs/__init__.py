@@ -7,8 +7,9 @@ native only) or ``"pruned"`` (the fast variant both backends run); ``None`` pick
 reference where the backend can run it, else pruned. ``env.physics`` and
 ``env.model`` record what was chosen.
 
-Tasks live in a registry (``TASKS``, ``register``): each names its builder, family,
-episode length and per-task defaults, so a new task needs no edit here.
+Tasks live in a registry (``TASKS``, ``register``): each names its builder, family and
+episode length, so a new task needs no edit here (its training recipe:
+``goaljax.recipes``).
 """
 
 from __future__ import annotations
@@ -28,22 +29,17 @@ MODELS = ("reference", "pruned")
 class Task:
     """One registered task: how to build it and what a trainer needs before building it.
 
-    ``build(backend_cls, model, **kw) -> GoalEnv``; ``family`` groups tasks that share
-    per-task defaults (``defaults``: config fields, read by ``goaljax.config``)."""
+    ``build(backend_cls, model, **kw) -> GoalEnv``; ``family`` groups tasks that share a
+    training recipe (``goaljax.recipes``)."""
 
     name: str
-    family: str  # "fetch" | "hand" | "point2d"
+    family: str  # "fetch" | "hand" | "point2d", or a new one
     episode_length: int
     build: Callable[..., GoalEnv]
     physical: bool = True  # False: analytic (no physics backend, no model)
-    defaults: dict = dataclasses.field(default_factory=dict)
 
 
 TASKS: dict[str, Task] = {}
-
-# paper Sec. 5.1: query budget 20 on Fetch, 50 on the hand; 128 / 400 passive demos
-FETCH_DEFAULTS = {"query_budget": 20, "num_demos": 128}
-HAND_DEFAULTS = {"query_budget": 50, "num_demos": 400}
 
 
 def register(task: Task) -> Task:
@@ -86,11 +82,11 @@ def _point2d(cls=None, model=None, **kw):
 
 
 for _n in ("fetch_reach", "fetch_push", "fetch_pick_place", "fetch_slide"):
-    register(Task(_n, "fetch", 50, _fetch(_n), defaults=FETCH_DEFAULTS))
-register(Task("hand_reach", "hand", 50, _hand_reach, defaults=HAND_DEFAULTS))
+    register(Task(_n, "fetch", 50, _fetch(_n)))
+register(Task("hand_reach", "hand", 50, _hand_reach))
 for _n in ("hand_block", "hand_egg", "hand_pen"):
-    register(Task(_n, "hand", 100, _hand_manipulate(_n), defaults=HAND_DEFAULTS))
-register(Task("point2d", "point2d", 50, _point2d, physical=False, defaults=FETCH_DEFAULTS))
+    register(Task(_n, "hand", 100, _hand_manipulate(_n)))
+register(Task("point2d", "point2d", 50, _point2d, physical=False))
 
 
 def list_tasks() -> list[str]:

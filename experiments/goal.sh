@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # GoAL (bayesian | quantile | none) or the DDPG+Demo baseline, 3 seeds in one program,
 # with the same settings and seeds as the task's DDPG+HER baseline in experiments/her.sh
-# (38 envs, batch 1024); rerun to resume, `--total_env_steps N` extends a finished run.
+# (the task's recipe: goaljax/recipes.py); rerun to resume, `--total_env_steps N` extends
+# a finished run.
 # Usage: [TAG=name] experiments/goal.sh TASK {bayesian|quantile|none|ddpg_demo} [extra flags]
 # (TAG names a variant: results go to experiments/results/TASK_goal_MODE_TAG;
 #  HER_RUN=dir picks the HER run the curves are drawn beside, default the task's 3-seed
@@ -26,7 +27,7 @@ if [ -f "$out/config.json" ]; then
   python -m goaljax.train --resume "$out" "$@"
 else
   # shellcheck disable=SC2086
-  python -m goaljax.train --task "$task" $algo --num_seeds 3 --num_envs 38 --batch_size 1024 \
+  python -m goaljax.train --task "$task" $algo --num_seeds 3 \
     --total_env_steps 2000000 --eval_every 10 --checkpoint_every 5 --logdir "$out" "$@"
 fi
 her=${HER_RUN:-$her_default}  # the HER baseline the curves are drawn beside

@@ -1,17 +1,17 @@
 #!/usr/bin/env bash
-# DDPG+HER recipe per task (the runs behind the shipped experts and the HER baselines);
-# rerun to resume, `--total_env_steps N` extends a finished run.
-# 38 envs per iteration like baselines (19 workers x 2) and batch 1024 for everything
-# past reach: batch 256 with one learner did not learn push (results/fetch_push_her_b256).
+# DDPG+HER runs per task (the runs behind the shipped experts and the HER baselines);
+# rerun to resume, `--total_env_steps N` extends a finished run. Envs, batch and updates
+# are the task's recipe in the library (goaljax/recipes.py, `python -m goaljax.train
+# --help`); this script adds only how long, how many seeds and how often to evaluate.
 # Usage: [TAG=name] experiments/her.sh TASK [extra flags]   (CHECK_ONLY=1: only check that TASK has a recipe)
 # (TAG names a variant: results go to experiments/results/TASK_her_TAG)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 task=${1:?usage: experiments/her.sh TASK [flags]}
 shift
-big="--num_envs 38 --batch_size 1024 --eval_every 10 --checkpoint_every 5"
+big="--eval_every 10 --checkpoint_every 5"
 case "$task" in
-  fetch_reach) recipe="--num_seeds 3 --num_envs 8 --total_env_steps 40000 --eval_every 5" ;;
+  fetch_reach) recipe="--num_seeds 3 --total_env_steps 40000 --eval_every 5" ;;
   fetch_push) recipe="--num_seeds 3 $big --total_env_steps 2000000" ;;
   fetch_pick_place) recipe="--num_seeds 1 $big --total_env_steps 4000000" ;;
   fetch_slide) recipe="--num_seeds 1 $big --total_env_steps 4000000" ;;

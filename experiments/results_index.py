@@ -16,6 +16,7 @@ import os
 
 from goaljax.config import Config, resolve_defaults
 from goaljax.cli import SECTIONS
+from goaljax.recipes import recipe
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 DOCS = {"hand_reach": "experts.md", "hand_": "experts.md", "fetch_slide": "experts.md",
@@ -31,12 +32,16 @@ def doc_for(name: str) -> str:
 
 
 def command(raw: dict) -> str:
-    """The flags that differ from today's defaults, resolved for the run's task and algo."""
+    """The flags that differ from today's defaults, resolved for the run's task and algo
+    (``python -m goaljax.train`` with them reproduces the run's config)."""
     cfg = resolve_defaults(Config.from_dict({k: raw[k] for k in ("env", "ddpg", "run", "goal") if k in raw}))
-    base = resolve_defaults(Config(**{s: cls(**({"task": cfg.env.task} if s == "env" else
-                                                 {"algo": cfg.run.algo} if s == "run" else {}))
+    # defaults as a rerun with this num_envs gets them (its updates scale with the envs)
+    base = resolve_defaults(Config(**{s: cls(**({"task": cfg.env.task, "num_envs": cfg.env.num_envs} if s == "env"
+                                                 else {"algo": cfg.run.algo} if s == "run" else {}))
                                       for s, cls in SECTIONS}))
     flags = [f"--task {cfg.env.task}", f"--algo {cfg.run.algo}"]
+    if cfg.env.num_envs != recipe(cfg.env.task)["num_envs"]:
+        flags.append(f"--num_envs {cfg.env.num_envs}")
     for s, _ in SECTIONS:
         a, b = getattr(cfg, s), getattr(base, s)
         for k, v in vars(a).items():

@@ -7,6 +7,7 @@ import dataclasses
 import typing
 
 from goaljax.config import Config, DDPGConfig, EnvConfig, GoalConfig, RunConfig
+from goaljax.recipes import table
 
 SECTIONS = (("env", EnvConfig), ("ddpg", DDPGConfig), ("run", RunConfig), ("goal", GoalConfig))
 
@@ -22,7 +23,10 @@ def build_parser(prog: str = "python -m goaljax.train") -> argparse.ArgumentPars
             t = hints[f.name]
             base = [a for a in typing.get_args(t) if a is not type(None)]
             kind = base[0] if base else t
-            kw = {"default": f.default, "help": f.metadata["help"], "dest": f"{section}.{f.name}"}
+            help_ = f.metadata["help"]
+            if f.metadata.get("recipe"):  # the per-task values, from the one recipe table
+                help_ += f"; recipes: {table(f.name)}"
+            kw = {"default": f.default, "help": help_, "dest": f"{section}.{f.name}"}
             if kind is bool:
                 g.add_argument(f"--{f.name}", action=argparse.BooleanOptionalAction, **kw)
             else:

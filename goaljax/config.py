@@ -23,7 +23,8 @@ class EnvConfig:
     task: str = _f("fetch_reach", "task name (goaljax.envs.list_tasks())")
     physics: str = _f("auto", "physics backend: auto (native on CPU, mjx on GPU/TPU), mjx, native")
     model: Optional[str] = _f(None, "model variant: reference or pruned (default: reference on native, pruned on mjx)")
-    num_envs: int = _f(8, "parallel envs per seed; one episode each per iteration")
+    num_envs: Optional[int] = _f(None, "parallel envs per seed; one episode each per iteration (default: the "
+                                       "task's recipe; given alone, --n_batches scales with it)", recipe=True)
     num_threads: int = _f(0, "native backend thread pool size (0: all CPUs)")
 
 
@@ -36,9 +37,11 @@ class DDPGConfig:
     lr_decay_steps: int = _f(0, "env steps per seed over which both learning rates fall linearly to "
                                 "--lr_final times their value, then stay there (0: constant rates)")
     lr_final: float = _f(0.1, "with --lr_decay_steps: the learning rates' final fraction, in (0, 1]")
-    batch_size: int = _f(256, "minibatch size of each DDPG update")
-    n_batches: int = _f(40, "DDPG updates per iteration: with num_envs=8 and H=50 that is "
-                            "40 updates per 400 env steps (baselines: 40 per cycle)")
+    batch_size: Optional[int] = _f(None, "minibatch size of each DDPG update (default: the task's recipe)",
+                                   recipe=True)
+    n_batches: Optional[int] = _f(None, "DDPG updates per iteration of num_envs x H env steps (default: the "
+                                        "task's recipe, scaled by num_envs / the recipe's num_envs so that updates "
+                                        "per env step stay the recipe's)", recipe=True)
     polyak: float = _f(0.95, "target networks: target <- polyak*target + (1-polyak)*main, once per iteration")
     action_l2: float = _f(1.0, "L2 penalty on the actor's (scaled) actions")
     gamma: Optional[float] = _f(None, "discount (default 1 - 1/H)")
@@ -84,7 +87,7 @@ class GoalConfig:
                                      "none (query failed episodes at random)")
     num_dropout_masks: int = _f(500, "dropout masks D for bayesian confidence (paper: 500; grid 100/500/1000)")
     dropout: float = _f(0.1, "imitator dropout probability, before every weight layer")
-    query_budget: Optional[int] = _f(None, "queries per run (default: the task's, Fetch/point2d 20, Hand 50)")
+    query_budget: Optional[int] = _f(None, "queries per run (default: the task's recipe)", recipe=True)
     query_threshold: Optional[float] = _f(None, "t_qry: query when C >= t_qry (default 0, docs/goal.md; "
                                                 "paper: Fetch 0.32/0.43, Hand 0.58/0.27 on an unstated scale)")
     query_candidates: int = _f(2, "failed episodes scored per iteration (picked at random)")
@@ -106,8 +109,8 @@ class GoalConfig:
     pgs: bool = _f(True, "prioritized goal sampling (Eq. 7)")
     demo_noise_prob: float = _f(0.0, "imperfect demonstrator: probability rho of noising an action (Sec. 5.4.4)")
     demo_noise_std: float = _f(0.03, "imperfect demonstrator: noise std sigma")
-    num_demos: Optional[int] = _f(None, "ddpg_demo: demonstrations collected up front (default: the task's, "
-                                         "Fetch 128, Hand 400)")
+    num_demos: Optional[int] = _f(None, "ddpg_demo: demonstrations collected up front (default: the task's "
+                                         "recipe)", recipe=True)
     demo_batch: int = _f(128, "ddpg_demo: demo minibatch per update (baselines demo_batch_size)")
     demo_in_batch: Optional[bool] = _f(None, "ddpg_demo: the demo rows (HER-relabeled) are part of every DDPG "
                                              "minibatch, critic included, as in baselines (default); "
@@ -156,24 +159,40 @@ def resolve_defaults(cfg: Config) -> Config:
 
     DDPG+Demo follows baselines' demo mode (docs/goal.md): random_eps = noise_eps = 0.1,
     the demo rows inside every minibatch, and Nair et al.'s Q-filter without a margin;
-    everything else gets baselines' HER values and GoAL's η = 0.015 (Sec. 5.4.2). The
-    query budget and demo count are the task's (``goaljax.envs.TASKS``, paper Sec. 5.1),
-    γ = 1 − 1/H. Idempotent."""
+    everything else gets baselines' HER values and GoAL's η = 0.015 (Sec. 5.4.2). Envs,
+    batch, updates, query budget and demo count are the task's recipe
+    (``goaljax.recipes``; the updates scaled with a given ``num_envs``), γ = 1 − 1/H.
+    Idempotent."""
     from goaljax.envs import task as task_of
+    from goaljax.recipes import recipe, scaled_updates
 
     demo = cfg.run.algo == "ddpg_demo"
-    d, g = cfg.ddpg, cfg.goal
-    t = task_of(cfg.env.task)
+    e, d, g = cfg.env, cfg.ddpg, cfg.goal
+    t, r = task_of(e.task), recipe(e.task)
     pick = lambda v, default: default if v is None else v
+    e = dataclasses.replace(e, num_envs=pick(e.num_envs, r["num_envs"]))
     d = dataclasses.replace(d, random_eps=pick(d.random_eps, 0.1 if demo else 0.3),
                             noise_eps=pick(d.noise_eps, 0.1 if demo else 0.2),
-                            gamma=pick(d.gamma, 1.0 - 1.0 / t.episode_length))
+                            gamma=pick(d.gamma, 1.0 - 1.0 / t.episode_length),
+                            batch_size=pick(d.batch_size, r["batch_size"]),
+                            n_batches=pick(d.n_batches, scaled_updates(r, e.num_envs)))
     g = dataclasses.replace(g, q_filter_eta=pick(g.q_filter_eta, "0" if demo else "0.015"),
                             demo_in_batch=pick(g.demo_in_batch, True),
-                            query_budget=pick(g.query_budget, t.defaults["query_budget"]),
+                            query_budget=pick(g.query_budget, r["query_budget"]),
                             query_threshold=pick(g.query_threshold, QUERY_THRESHOLD),
-                            num_demos=pick(g.num_demos, t.defaults["num_demos"]))
-    return dataclasses.replace(cfg, ddpg=d, goal=g)
+                            num_demos=pick(g.num_demos, r["num_demos"]))
+    return dataclasses.replace(cfg, env=e, ddpg=d, goal=g)
+
+
+def update_ratio(cfg: Config, episode_length: int) -> dict:
+    """The update-to-data ratio of a resolved config, and its task recipe's."""
+    from goaljax.recipes import recipe
+
+    r = recipe(cfg.env.task)
+    per = lambda n, envs, batch: {"updates_per_1000_env_steps": round(1000 * n / (envs * episode_length), 3),
+                                  "samples_per_env_step": round(n * batch / (envs * episode_length), 3)}
+    return {**per(cfg.ddpg.n_batches, cfg.env.num_envs, cfg.ddpg.batch_size),
+            "recipe": per(r["n_batches"], r["num_envs"], r["batch_size"])}
 
 
 class ConfigError(ValueError):

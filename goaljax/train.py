@@ -24,7 +24,7 @@ import time
 
 from goaljax import rundir
 from goaljax.algos import build_trainer, needs_demonstrator
-from goaljax.config import Config, ConfigError, stop_threshold, validate
+from goaljax.config import Config, ConfigError, stop_threshold, update_ratio, validate
 from goaljax.rundir import BEST, CKPT, CONFIG, METRICS, QUERIES
 
 
@@ -147,6 +147,12 @@ def run(cfg: Config) -> int:
     per_iter = e.num_envs * env.episode_length
     n_chunks = math.ceil(math.ceil(r.total_env_steps / per_iter) / r.eval_every)
     total = n_chunks * r.eval_every * per_iter
+    ratio = update_ratio(cfg, env.episode_length)
+    rr = ratio["recipe"]
+    print(f"updates: {cfg.ddpg.n_batches} of batch {cfg.ddpg.batch_size} per iteration of {e.num_envs} envs x "
+          f"{env.episode_length} steps = {ratio['updates_per_1000_env_steps']:g} updates per 1,000 env steps, "
+          f"{ratio['samples_per_env_step']:g} sampled transitions per env step (the {e.task} recipe: "
+          f"{rr['updates_per_1000_env_steps']:g}, {rr['samples_per_env_step']:g})", file=sys.stderr)
     if total != r.total_env_steps and r.resume is None:
         print(f"training {total:,} env steps per seed: --total_env_steps {r.total_env_steps:,} rounded up to "
               f"whole chunks of {r.eval_every} iterations x {e.num_envs} envs x {env.episode_length} steps "
@@ -156,7 +162,8 @@ def run(cfg: Config) -> int:
 
     d = r.logdir
     thr = stop_threshold(r)
-    meta = {"task": e.task, "physics": env.physics, "model": env.model, "jax": jax.__version__}
+    meta = {"task": e.task, "physics": env.physics, "model": env.model, "jax": jax.__version__,
+            "update_ratio": ratio}
     snap_meta = {**meta, **policy_meta(cfg, env)}
     mngr = rundir.checkpoint_manager(d, keep=r.keep_checkpoints, create=True)
     init = jax.vmap(tr.init)

@@ -59,20 +59,43 @@ def test_defaults_resolved_once_per_task(task, budget, demos, gamma):
                      ("run", "resume")]  # None there means "not set", not "decided later"
 
 
+@pytest.mark.parametrize("task,envs,updates", [("hand_block", 512, 539), ("fetch_push", 8, 8), ("fetch_push", 38, 40),
+                                               ("fetch_reach", 16, 80), ("point2d", 1, 5)])
+def test_num_envs_alone_keeps_the_recipes_update_to_data_ratio(task, envs, updates):
+    from goaljax.cli import parse
+    from goaljax.config import update_ratio, validate
+    from goaljax.envs import task as task_of
+
+    H = task_of(task).episode_length
+    cfg = validate(parse(["--task", task, "--num_envs", str(envs)])[0])
+    assert (cfg.env.num_envs, cfg.ddpg.n_batches) == (envs, updates)
+    r = update_ratio(cfg, H)
+    assert r["samples_per_env_step"] == pytest.approx(r["recipe"]["samples_per_env_step"], rel=0.07)
+    # given explicitly, the updates are the user's: the ratio then changes, and is reported as such
+    mine = validate(parse(["--task", task, "--num_envs", str(envs), "--n_batches", "40"])[0])
+    assert mine.ddpg.n_batches == 40
+    assert cfg.ddpg.batch_size == validate(parse(["--task", task])[0]).ddpg.batch_size  # the batch is kept
+
+
 @pytest.mark.timeout(300)
 def test_config_json_records_every_resolved_value(tmp_path, capsys):
     from goaljax import train
 
     d = str(tmp_path / "r")
     assert train.main(["--task", "point2d", "--expert", "scripted", "--num_envs", "4", "--eval_every", "1",
-                       "--eval_episodes", "8", "--buffer_episodes", "50", "--n_batches", "2", "--hidden", "16",
+                       "--eval_episodes", "8", "--buffer_episodes", "50", "--hidden", "16",
                        "--imitator_hidden", "16", "--num_dropout_masks", "8", "--total_env_steps", "300",
                        "--logdir", d]) == 0
     saved = json.load(open(os.path.join(d, "config.json")))
     assert saved["goal"]["query_budget"] == 20 and saved["goal"]["query_threshold"] == 0.0
     assert saved["goal"]["num_demos"] == 128 and saved["ddpg"]["gamma"] == pytest.approx(0.98)
+    # --num_envs 4 alone on point2d (recipe: 40 updates per 8 envs): 20 updates, the recipe's ratio
+    assert (saved["env"]["num_envs"], saved["ddpg"]["n_batches"], saved["ddpg"]["batch_size"]) == (4, 20, 256)
+    ratio = saved["resolved"]["update_ratio"]
+    assert ratio["samples_per_env_step"] == ratio["recipe"]["samples_per_env_step"] == 25.6
     err = capsys.readouterr().err
     # 300 asked, whole iterations of 4 envs x 50 steps: 400, said at the start; the summary at the end
+    assert "updates: 20 of batch 256 per iteration of 4 envs x 50 steps = 100 updates per 1,000 env steps" in err
     assert "training 400 env steps per seed: --total_env_steps 300 rounded up" in err
     assert f"run {d}: 400 env steps per seed" in err and "seed 0: final success" in err
     assert "Adroit" not in err  # gymnasium_robotics is not imported
@@ -86,17 +109,22 @@ def test_task_registry_accepts_a_new_task():
         name = "point2d_far"
         distance_threshold = 0.2
 
-    register(Task("point2d_far", "point2d", 50, lambda *a, **k: Far(), physical=False,
-                  defaults={"query_budget": 7, "num_demos": 9}))
+    from goaljax import recipes
+    from goaljax.config import Config, EnvConfig, validate
+
+    register(Task("point2d_far", "point2d", 50, lambda *a, **k: Far(), physical=False))
     try:
         assert "point2d_far" in list_tasks() and make("point2d_far").distance_threshold == 0.2
-        from goaljax.config import Config, EnvConfig, validate
-
-        assert validate(Config(env=EnvConfig(task="point2d_far"))).goal.query_budget == 7
+        assert validate(Config(env=EnvConfig(task="point2d_far"))).goal.query_budget == 20  # its family's recipe
+        recipes.set_recipe("point2d_far", query_budget=7)
+        assert validate(Config(env=EnvConfig(task="point2d_far"))).goal.query_budget == 7  # its own
+        with pytest.raises(ValueError, match="not recipe settings: lr; recipe settings: num_envs"):
+            recipes.set_recipe("point2d_far", lr=1.0)
         with pytest.raises(ValueError, match="already registered"):
             register(TASKS["point2d_far"])
     finally:
         TASKS.pop("point2d_far")
+        recipes.TASKS.pop("point2d_far", None)
     with pytest.raises(ValueError, match="unknown task 'point2d_far'"):
         make("point2d_far")
 

@@ -22,7 +22,7 @@ def run_cli(args, capsys):
 
 @pytest.mark.timeout(600)
 def test_fetch_reach_learns_and_iteration_traces_once():
-    cfg = Config(EnvConfig(task="fetch_reach", num_envs=16), DDPGConfig(buffer_episodes=1000),
+    cfg = Config(EnvConfig(task="fetch_reach", num_envs=16), DDPGConfig(buffer_episodes=1000, n_batches=40),
                  RunConfig(eval_every=5, eval_episodes=64))
     tr = trainer.make_trainer(cfg, make("fetch_reach", "native"))
     c = jax.jit(jax.vmap(tr.init))(jax.random.PRNGKey(0)[None])
