@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Callable, Optional
 
-from goaljax.config import Config, resolve_defaults
+from goaljax.config import Config
 from goaljax.trainer import make_trainer
 
 WITH_DEMONSTRATOR = ("goal", "ddpg_demo")
@@ -31,8 +31,8 @@ def demonstrator_for(cfg: Config, env) -> Callable:
 def build_trainer(cfg: Config, env, demonstrator: Optional[Callable] = None):
     """The trainer ``cfg.run.algo`` names; for goal / ddpg_demo, ``demonstrator``
     (``(obs, goal, key) -> action``) defaults to ``demonstrator_for(cfg, env)``."""
-    cfg = resolve_defaults(cfg)
     base = make_trainer(cfg, env)
+    cfg = base.cfg  # its defaults resolved (config.resolve_defaults)
     algo = cfg.run.algo
     if not needs_demonstrator(algo):
         return base
