@@ -67,11 +67,36 @@ def save_checkpoint(mngr, step: int, carry, host: dict) -> None:
 
 
 def restore_checkpoint(mngr, step: int, abstract_carry):
-    """(carry, host) of checkpoint ``step``, shaped like ``abstract_carry``."""
+    """(carry, host) of checkpoint ``step``, shaped like ``abstract_carry``.
+
+    A checkpoint whose carry holds more than ``abstract_carry`` (a DDPG+Demo run saved
+    when its carry still had GoAL's unused imitator, priorities and budget) is read in
+    part: the fields the trainer has, exactly as saved."""
     import orbax.checkpoint as ocp
 
-    r = mngr.restore(step, args=ocp.args.Composite(carry=ocp.args.StandardRestore(abstract_carry),
-                                                   host=ocp.args.JsonRestore()))
+    try:
+        r = mngr.restore(step, args=ocp.args.Composite(carry=ocp.args.StandardRestore(abstract_carry),
+                                                       host=ocp.args.JsonRestore()))
+    except ValueError as e:
+        if "tree structures do not match" not in str(e):
+            raise
+        return _restore_part(mngr.directory, step, abstract_carry)
+    return r["carry"], r["host"]
+
+
+def _restore_part(ckpt_dir, step: int, abstract_carry):
+    import orbax.checkpoint as ocp
+
+    m = ocp.CheckpointManager(os.path.abspath(str(ckpt_dir)), item_handlers={
+        "carry": ocp.PyTreeCheckpointHandler(), "host": ocp.JsonCheckpointHandler()})
+    dev = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    args = jax.tree.map(lambda _: ocp.ArrayRestoreArgs(sharding=dev), abstract_carry)
+    try:
+        r = m.restore(step, args=ocp.args.Composite(
+            carry=ocp.args.PyTreeRestore(item=abstract_carry, restore_args=args, partial_restore=True),
+            host=ocp.args.JsonRestore()))
+    finally:
+        m.close()
     return r["carry"], r["host"]
 
 

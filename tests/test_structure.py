@@ -258,3 +258,28 @@ def test_exported_expert_acts_exactly_as_the_trainer(tmp_path):
     o = jax.random.uniform(jax.random.PRNGKey(5), (64, 2), minval=-1, maxval=1)
     g = jax.random.uniform(jax.random.PRNGKey(6), (64, 2), minval=-1, maxval=1)
     np.testing.assert_array_equal(np.asarray(e(o, g)), np.asarray(tr.act(carry, o, g)))
+
+
+def test_checkpoint_with_more_fields_restores_the_trainers_part(tmp_path):
+    """A DDPG+Demo checkpoint written when its carry still held GoAL's unused fields
+    resumes: the fields the trainer has are read as saved, the rest ignored."""
+    from flax import struct
+
+    from goaljax import rundir
+
+    @struct.dataclass
+    class Old:
+        base: dict
+        imitator: jax.Array
+
+    @struct.dataclass
+    class New:
+        base: dict
+
+    old = Old({"w": jnp.arange(6.0).reshape(2, 3)}, jnp.ones(4))
+    mngr = rundir.checkpoint_manager(str(tmp_path), create=True)
+    rundir.save_checkpoint(mngr, 1, old, {"chunk": 1, "wall_s": 2.0})
+    new, host = rundir.restore_checkpoint(mngr, 1, jax.eval_shape(lambda: New({"w": jnp.zeros((2, 3))})))
+    mngr.close()
+    assert isinstance(new, New) and host == {"chunk": 1, "wall_s": 2.0}
+    np.testing.assert_array_equal(np.asarray(new.base["w"]), np.arange(6.0).reshape(2, 3))
