@@ -148,15 +148,6 @@ def run(cfg: Config) -> int:
     n_chunks = math.ceil(math.ceil(r.total_env_steps / per_iter) / r.eval_every)
     total = n_chunks * r.eval_every * per_iter
     ratio = update_ratio(cfg, env.episode_length)
-    rr = ratio["recipe"]
-    print(f"updates: {cfg.ddpg.n_batches} of batch {cfg.ddpg.batch_size} per iteration of {e.num_envs} envs x "
-          f"{env.episode_length} steps = {ratio['updates_per_1000_env_steps']:g} updates per 1,000 env steps, "
-          f"{ratio['samples_per_env_step']:g} sampled transitions per env step (the {e.task} recipe: "
-          f"{rr['updates_per_1000_env_steps']:g}, {rr['samples_per_env_step']:g})", file=sys.stderr)
-    if total != r.total_env_steps and r.resume is None:
-        print(f"training {total:,} env steps per seed: --total_env_steps {r.total_env_steps:,} rounded up to "
-              f"whole chunks of {r.eval_every} iterations x {e.num_envs} envs x {env.episode_length} steps "
-              f"({r.eval_every * per_iter:,} env steps per evaluation)", file=sys.stderr)
     seeds = list(range(r.seed, r.seed + r.num_seeds))
     keys = jax.numpy.stack([jax.random.PRNGKey(s) for s in seeds])
 
@@ -198,6 +189,16 @@ def run(cfg: Config) -> int:
               file=sys.stderr)
     else:
         carry, history = jax.jit(init)(keys), {s: [] for s in seeds}
+    # said once the run is sure to start (a bad resume stays a one-line error)
+    rr = ratio["recipe"]
+    print(f"updates: {cfg.ddpg.n_batches} of batch {cfg.ddpg.batch_size} per iteration of {e.num_envs} envs x "
+          f"{env.episode_length} steps = {ratio['updates_per_1000_env_steps']:g} updates per 1,000 env steps, "
+          f"{ratio['samples_per_env_step']:g} sampled transitions per env step (the {e.task} recipe: "
+          f"{rr['updates_per_1000_env_steps']:g}, {rr['samples_per_env_step']:g})", file=sys.stderr)
+    if total != r.total_env_steps and r.resume is None:
+        print(f"training {total:,} env steps per seed: --total_env_steps {r.total_env_steps:,} rounded up to "
+              f"whole chunks of {r.eval_every} iterations x {e.num_envs} envs x {env.episode_length} steps "
+              f"({r.eval_every * per_iter:,} env steps per evaluation)", file=sys.stderr)
     tmp = os.path.join(d, CONFIG + ".tmp")
     with open(tmp, "w") as f:
         json.dump({**cfg.to_dict(), "resolved": meta}, f, indent=2)
