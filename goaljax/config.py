@@ -12,6 +12,7 @@ from typing import Optional
 
 ALGOS = ("goal", "her", "ddpg", "ddpg_demo")
 CONFIDENCES = ("bayesian", "quantile", "none")
+QUERY_RULES = ("absolute", "recent_quantile")
 
 
 def _f(default, help: str, **kw):
@@ -90,7 +91,13 @@ class GoalConfig:
     query_budget: Optional[int] = _f(None, "queries per run (default: the task's recipe)", recipe=True)
     query_threshold: Optional[float] = _f(None, "t_qry: query when C >= t_qry (default 0, docs/goal.md; "
                                                 "paper: Fetch 0.32/0.43, Hand 0.58/0.27 on an unstated scale)")
-    query_candidates: int = _f(2, "failed episodes scored per iteration (picked at random)")
+    query_rule: str = _f("absolute", "when to query: absolute (C >= --query_threshold, the paper's rule) or "
+                                     "recent_quantile (C >= the --query_quantile quantile of the last "
+                                     "--query_window scores: the same meaning on every task and stage)")
+    query_quantile: float = _f(0.8, "recent_quantile: query episodes whose C is at or above this quantile of "
+                                    "recent scores (0.8: the most uncertain 20 %)")
+    query_window: int = _f(256, "recent_quantile: scores of failed episodes remembered (a ring)")
+    query_candidates: int = _f(2, "failed episodes scored per iteration (picked at random; 0: all of them)")
     max_queries_per_iter: int = _f(1, "queries per iteration at most (highest C first)")
     score_steps: int = _f(10, "evenly spaced steps per episode whose confidence is averaged (0: all H)")
     relabel_window: float = _f(0.5, "expert relabeling window N as a fraction of H (paper: 0.5)")
@@ -271,7 +278,11 @@ def validate_goal(cfg: Config) -> None:
     g = cfg.goal
     if g.confidence not in CONFIDENCES:
         raise ConfigError(f"unknown confidence {g.confidence!r}; valid: {', '.join(CONFIDENCES)}")
-    positive = {"num_dropout_masks": g.num_dropout_masks, "query_candidates": g.query_candidates,
+    if g.query_rule not in QUERY_RULES:
+        raise ConfigError(f"unknown query_rule {g.query_rule!r}; valid: {', '.join(QUERY_RULES)}")
+    if not 0 < g.query_quantile < 1:
+        raise ConfigError(f"--query_quantile must be in (0, 1), got {g.query_quantile}")
+    positive = {"num_dropout_masks": g.num_dropout_masks, "query_window": g.query_window,
                 "max_queries_per_iter": g.max_queries_per_iter, "imitator_hidden": g.imitator_hidden,
                 "imitator_layers": g.imitator_layers, "imitator_batch": g.imitator_batch,
                 "lambda2_every": g.lambda2_every, "demo_batch": g.demo_batch}
@@ -280,7 +291,8 @@ def validate_goal(cfg: Config) -> None:
             raise ConfigError(f"--{k} must be positive, got {v}")
     nonneg = {"score_steps": g.score_steps, "imitator_epochs": g.imitator_epochs,
               "imitator_steps": g.imitator_steps, "lambda2": g.lambda2, "demo_noise_std": g.demo_noise_std,
-              "bc_weight": g.bc_weight, "goal_demo_rows": g.goal_demo_rows, "query_budget": g.query_budget}
+              "bc_weight": g.bc_weight, "goal_demo_rows": g.goal_demo_rows, "query_budget": g.query_budget,
+              "query_candidates": g.query_candidates}
     if g.num_demos <= 0:
         raise ConfigError(f"--num_demos must be positive, got {g.num_demos}")
     for k, v in nonneg.items():

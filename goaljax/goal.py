@@ -62,6 +62,39 @@ class GoalCarry:
     prio: jax.Array  # (buffer_episodes, H+1) PGS weights, written at replay.slots of base.buffer
     budget_left: jax.Array  # () int32
     owed: jax.Array  # () int32 imitator steps still owed
+    recent: Optional["RecentScores"] = None  # --query_rule recent_quantile only
+
+
+# ----- when to query: the recent-quantile rule ------------------------------------------------
+MIN_RECENT = 16  # scores the rule needs before its quantile means anything
+
+
+@struct.dataclass
+class RecentScores:
+    """The C of the last ``window`` scored failed episodes (a ring; NaN = empty)."""
+
+    c: jax.Array  # (window,) float32
+    ptr: jax.Array  # () int32
+
+
+def recent_init(window: int) -> RecentScores:
+    return RecentScores(jnp.full((window,), jnp.nan, jnp.float32), jnp.zeros((), jnp.int32))
+
+
+def recent_threshold(r: RecentScores, q: float):
+    """t_qry of the recent-quantile rule: the q-quantile of the remembered scores (+inf
+    while fewer than MIN_RECENT are known: no query is decided on too little)."""
+    n = jnp.sum(jnp.isfinite(r.c))
+    return jnp.where(n >= MIN_RECENT, jnp.nanquantile(jnp.where(jnp.isfinite(r.c), r.c, jnp.nan), q), jnp.inf)
+
+
+def recent_push(r: RecentScores, scores, mask) -> RecentScores:
+    """Remember the ``scores`` whose ``mask`` is set (in order), overwriting the oldest."""
+    w = r.c.shape[0]
+    k = jnp.cumsum(mask.astype(jnp.int32)) - 1
+    slot = jnp.where(mask, (r.ptr + k) % w, w)  # w → dropped
+    return RecentScores(r.c.at[slot].set(scores.astype(jnp.float32), mode="drop"),
+                        (r.ptr + mask.sum().astype(jnp.int32)) % w)
 
 
 def lambda2_at(gc, episodes):
@@ -95,8 +128,9 @@ class GoalTrainer(AroundDDPG):
         ip = self.imitator.init(k_i, e.observation_size, e.goal_size)
         om = demo_init(max(self.budget, 1), e.episode_length, e.observation_size, e.goal_size, e.action_size)
         prio = jnp.ones((self.cfg.ddpg.buffer_episodes, e.episode_length + 1), jnp.float32)
+        recent = recent_init(self.gc.query_window) if self.gc.query_rule == "recent_quantile" else None
         return GoalCarry(base, ip, self.imitator.tx.init(ip), om, prio, jnp.asarray(self.budget, jnp.int32),
-                         jnp.zeros((), jnp.int32))
+                         jnp.zeros((), jnp.int32), recent)
 
     # ----- imitator --------------------------------------------------------------------
     def train_imitator(self, c: GoalCarry, key):
@@ -143,7 +177,7 @@ class GoalTrainer(AroundDDPG):
         n = eps.g.shape[0]
         k_pick, k_conf, k_demo = jax.random.split(key, 3)
         failed = s_T.success < 0.5
-        n_cand = min(gc.query_candidates, n)
+        n_cand = min(gc.query_candidates, n) if gc.query_candidates else n
         cand = jax.lax.top_k(jnp.where(failed, jax.random.uniform(k_pick, (n,)), -1.0), n_cand)[1]
         cf = failed[cand]
         steps = (jnp.linspace(0, H - 1, gc.score_steps).round().astype(jnp.int32)
@@ -155,12 +189,15 @@ class GoalTrainer(AroundDDPG):
         C = conf.reshape(n_cand, -1).mean(1)  # Eq. 3 (the indicator is applied below)
         if self.imitator.confidence != "none":
             C = jnp.where(c.omega.size > 0, C, jnp.inf)  # untrained imitator: query early failures
-        thr = self.threshold if self.imitator.confidence != "none" else -jnp.inf
+        if c.recent is not None:  # the same meaning for every confidence: the most uncertain (1-q) lately
+            thr = recent_threshold(c.recent, gc.query_quantile)
+        else:  # the paper's absolute t_qry; without confidence, every failure is eligible
+            thr = self.threshold if self.imitator.confidence != "none" else -jnp.inf
         C_eff = jnp.where(cf, C, -jnp.inf)
         cap = min(gc.max_queries_per_iter, n_cand)
         order = jnp.argsort(-C_eff)[:cap]
         r = jnp.arange(cap)
-        trigger = cf[order] & (C_eff[order] >= thr) & (r < c.budget_left)
+        trigger = cf[order] & (C_eff[order] >= thr) & (r < c.budget_left)  # C = +inf passes any t_qry
         ep = cand[order]
         phys = jax.tree.map(lambda x: x[ep], s_T.init_physics)
         s0 = jax.vmap(e.reset_to)(phys, eps.g[ep])
@@ -178,8 +215,11 @@ class GoalTrainer(AroundDDPG):
              "conf_other_n": jnp.sum(~queried_c & finite),
              "demo_success_sum": jnp.sum(jnp.where(trigger, ok, 0.0)),
              "quantile_crossing": cross,
-             "query_goals": eps.g[ep], "query_mask": trigger}
+             "query_goals": eps.g[ep], "query_mask": trigger, "query_c": C[order], "query_ok": ok,
+             "query_threshold": jnp.asarray(thr, jnp.float32)}
         c = c.replace(omega=om, budget_left=c.budget_left - nq, owed=c.owed + owed_new)
+        if c.recent is not None:  # decided on earlier scores; this iteration's join them now
+            c = c.replace(recent=recent_push(c.recent, C, finite))
         return c, m
 
     # ----- store with PGS priorities ------------------------------------------------------

@@ -4,6 +4,10 @@ mean ± SD over the seeds of each run directory, one line per run.
 ``--coverage``: instead, a heatmap per run of the goals GoAL queried (``queries.jsonl``,
 first two goal coordinates, all seeds pooled): the paper's Fig. 6 on point2d.
 
+``--queries``: instead, per run, the queries spent over training per seed (the paper's
+Fig. 4), and the mean confidence C of the queried vs the scored-but-not-queried failed
+episodes per evaluation (from ``metrics.jsonl``), with the threshold in force.
+
 ``--summary T``: instead, a markdown table per run: env steps at which each seed's eval
 success first reached T, the same for the mean over seeds, its ratio to the FIRST run
 given (the baseline), final success and queries used per seed."""
@@ -74,6 +78,51 @@ def load_queries(d: str):
     return [json.loads(line)["goal"][:2] for line in open(path) if line.strip()]
 
 
+def queries(runs, out: str, title) -> int:
+    try:
+        spent = {d: load_records(d) for d in runs}
+        rows = {d: [json.loads(ln) for ln in open(os.path.join(d, "metrics.jsonl")) if ln.strip()] for d in runs}
+    except (FileNotFoundError, ValueError, KeyError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, len(runs), figsize=(4.5 * len(runs), 6.5), squeeze=False)
+    for j, d in enumerate(runs):
+        name = os.path.basename(os.path.normpath(d))
+        ax = axes[0, j]
+        for seed, recs in spent[d].items():
+            ax.step([0] + [s for s, *_ in recs], [0] + [q or 0 for *_, q in recs], where="post", label=f"seed {seed}")
+        ax.set_title(f"{name}: queries used", fontsize=9)
+        ax.set_xlabel("env steps per seed")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        ax = axes[1, j]
+        for key, label in (("conf_queried", "C queried"), ("conf_not_queried", "C not queried"),
+                           ("query_threshold", "threshold")):
+            pts = sorted((r["env_steps"], r[key]) for r in rows[d] if r.get(key) is not None)
+            if pts:
+                by = defaultdict(list)
+                for s, v in pts:
+                    by[s].append(v)
+                xs = sorted(by)
+                ax.plot(xs, [sum(by[s]) / len(by[s]) for s in xs], label=label, ls="--" if key == "query_threshold" else "-")
+        ax.set_title(f"{name}: mean C of scored failed episodes", fontsize=9)
+        ax.set_xlabel("env steps per seed")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    print(out)
+    return 0
+
+
 def coverage(runs, out: str, title, bins: int, extent) -> int:
     try:
         data = {d: load_queries(d) for d in runs}
@@ -108,6 +157,7 @@ def main(argv=None) -> int:
     p.add_argument("-o", "--out", default="curves.png")
     p.add_argument("--title", default=None)
     p.add_argument("--coverage", action="store_true", help="heatmap of queried goals (GoAL runs)")
+    p.add_argument("--queries", action="store_true", help="queries over training and C of queried vs not (GoAL runs)")
     p.add_argument("--summary", type=float, default=None, metavar="T",
                    help="print a steps-to-T table (first run = baseline) instead of plotting")
     p.add_argument("--bins", type=int, default=10)
@@ -115,6 +165,8 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     if a.coverage:
         return coverage(a.runs, a.out, a.title, a.bins, a.extent)
+    if a.queries:
+        return queries(a.runs, a.out, a.title)
     if a.summary is not None:
         if not 0.0 <= a.summary <= 1.0:
             print(f"error: --summary must be a success rate in [0, 1], got {a.summary}", file=sys.stderr)

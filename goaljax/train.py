@@ -310,20 +310,31 @@ def goal_metrics(m, i) -> dict:
             "conf_queried": _ratio(np.sum(m["conf_queried_sum"][i]), np.sum(m["conf_queried_n"][i])),
             "conf_not_queried": _ratio(np.sum(m["conf_other_sum"][i]), np.sum(m["conf_other_n"][i])),
             "demo_success": _ratio(np.sum(m["demo_success_sum"][i]), np.sum(m["queries"][i])),
+            "query_threshold": _finite(m["query_threshold"][i][-1]),  # in force at the chunk's last iteration
             "quantile_crossing": float(np.mean(m["quantile_crossing"][i]))})
     return out
 
 
+def _finite(x):
+    x = float(x)
+    return round(x, 6) if math.isfinite(x) else None
+
+
 def _write_queries(path, m, seeds, ci, every, per_iter) -> None:
+    """One line per query: when, its goal, its C (None: before the first demo, C = inf),
+    the threshold in force (None: none or infinite) and whether the demo succeeded."""
     import numpy as np
 
     goals, mask = np.asarray(m["query_goals"]), np.asarray(m["query_mask"])  # (S, K, cap, G), (S, K, cap)
+    conf, ok, thr = np.asarray(m["query_c"]), np.asarray(m["query_ok"]), np.asarray(m["query_threshold"])
     with open(path, "a") as f:
         for i, s in enumerate(seeds):
             for k, j in zip(*np.nonzero(mask[i])):
                 it = ci * every + int(k) + 1
                 f.write(json.dumps({"seed": s, "chunk": ci + 1, "iteration": it, "env_steps": it * per_iter,
-                                    "goal": [round(float(x), 5) for x in goals[i, k, j]]}) + "\n")
+                                    "goal": [round(float(x), 5) for x in goals[i, k, j]],
+                                    "c": _finite(conf[i, k, j]), "threshold": _finite(thr[i, k]),
+                                    "demo_success": bool(ok[i, k, j] > 0.5)}) + "\n")
 
 
 def main(argv=None) -> int:

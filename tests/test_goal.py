@@ -324,3 +324,49 @@ def test_point2d_goal_end_to_end_spends_queries_and_succeeds(tmp_path, capsys):
                        "--logdir", h]) == 0
     her = [json.loads(line)["success_rate"] for line in open(os.path.join(h, "metrics.jsonl"))]
     assert max(her[-2:]) < 0.5 <= max(r["success_rate"] for r in rows[-2:]), her
+
+
+def test_recent_quantile_rule_against_numpy():
+    """The ring of recent scores and its threshold, on a hand-made stream of scores."""
+    from goaljax import goal as gl
+
+    rng = np.random.default_rng(0)
+    r = gl.recent_init(20)
+    assert float(gl.recent_threshold(r, 0.8)) == np.inf  # nothing known: no query decided
+    seen = []
+    for step in range(9):  # 9 batches of 4 scores, some masked out: the ring wraps
+        s = rng.exponential(size=4).astype(np.float32)
+        mask = rng.random(4) < 0.7
+        r = jax.jit(gl.recent_push)(r, jnp.asarray(s), jnp.asarray(mask))
+        seen += list(s[mask])
+        window = np.asarray(seen[-20:], np.float32)
+        got = float(gl.recent_threshold(r, 0.8))
+        if len(window) < gl.MIN_RECENT:
+            assert got == np.inf
+        else:
+            assert got == pytest.approx(float(np.quantile(window, 0.8)), rel=1e-5)
+        np.testing.assert_array_equal(np.sort(np.asarray(r.c)[np.isfinite(np.asarray(r.c))]), np.sort(window))
+
+
+@pytest.mark.timeout(300)
+def test_recent_quantile_queries_are_logged_with_their_c_and_threshold(tmp_path):
+    import json
+    import os
+
+    from goaljax import train
+
+    d = str(tmp_path / "rq")
+    assert train.main(["--task", "point2d", "--expert", "scripted", "--query_rule", "recent_quantile",
+                       "--query_candidates", "0", "--query_quantile", "0.9", "--total_env_steps", "4000",
+                       "--eval_every", "5", "--eval_episodes", "20", "--num_dropout_masks", "20",
+                       "--imitator_steps", "8", "--logdir", d]) == 0
+    q = [json.loads(line) for line in open(os.path.join(d, "queries.jsonl"))]
+    assert q[0]["c"] is None and q[0]["threshold"] is None  # the first: C = inf, nothing known yet
+    later = [r for r in q if r["c"] is not None]
+    assert later and all(r["c"] >= r["threshold"] - 1e-6 for r in later)  # the rule decided each
+    assert len(q) < 10  # not one per iteration: 10 iterations of 8 envs x 50 steps ran, most with failures
+    rows = [json.loads(line) for line in open(os.path.join(d, "metrics.jsonl"))]
+    assert rows[-1]["query_threshold"] is not None and rows[-1]["queries_used"] == len(q)
+    from goaljax import plot
+
+    assert plot.main([d, "--queries", "-o", str(tmp_path / "q.png")]) == 0
