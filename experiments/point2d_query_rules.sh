@@ -4,7 +4,7 @@
 # queried when its C is in the top 1-q of the last 256 scores), with bayesian confidence
 # and with none (random C: random selection under the same rule for when). Defaults
 # otherwise, as a new user runs them: 5 seeds in one program, 12k env steps, the scripted
-# demonstrator. Usage: experiments/point2d_query_rules.sh
+# demonstrator; the quantile confidence too. Usage: experiments/point2d_query_rules.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 base="--task point2d --algo goal --expert scripted --num_seeds 5 --total_env_steps 12000 --eval_every 5"
@@ -18,10 +18,14 @@ run q80_bayesian --confidence bayesian --query_rule recent_quantile --query_cand
 run q80_none --confidence none --query_rule recent_quantile --query_candidates 0 --query_quantile 0.8
 run q95_bayesian --confidence bayesian --query_rule recent_quantile --query_candidates 0 --query_quantile 0.95
 run q95_none --confidence none --query_rule recent_quantile --query_candidates 0 --query_quantile 0.95
+run absolute_none --confidence none
+run absolute_quantile --confidence quantile
+run q80_quantile --confidence quantile --query_rule recent_quantile --query_candidates 0 --query_quantile 0.8
 r=experiments/results
-python -m goaljax.plot $r/point2d_rule_absolute_bayesian $r/point2d_rule_q80_bayesian $r/point2d_rule_q80_none \
-  $r/point2d_rule_q95_bayesian $r/point2d_rule_q95_none -o $r/point2d_rule_curves.png --title "point2d: when to query, 5 seeds"
+all="$r/point2d_rule_absolute_bayesian $r/point2d_rule_absolute_quantile $r/point2d_rule_absolute_none
+  $r/point2d_rule_q80_bayesian $r/point2d_rule_q80_quantile $r/point2d_rule_q80_none $r/point2d_rule_q95_bayesian
+  $r/point2d_rule_q95_none"
+python -m goaljax.plot $all -o $r/point2d_rule_curves.png --title "point2d: when to query, 5 seeds"
 python -m goaljax.plot $r/point2d_rule_absolute_bayesian $r/point2d_rule_q80_bayesian $r/point2d_rule_q95_bayesian \
   --queries -o $r/point2d_rule_queries.png
-python -m goaljax.plot $r/point2d_rule_absolute_bayesian $r/point2d_rule_q80_bayesian $r/point2d_rule_q80_none \
-  $r/point2d_rule_q95_bayesian $r/point2d_rule_q95_none --summary 0.8
+python -m goaljax.plot $all --summary 0.8

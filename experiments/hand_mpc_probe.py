@@ -1,0 +1,188 @@
+"""Probe: sampling-based MPC (predictive sampling) as a hand manipulation demonstrator.
+
+From each episode's exact physics state (the native env's reset, reference model), plan
+every env step with ``mujoco.rollout`` on the same model: ``--samples`` control
+sequences over ``--horizon`` env steps (the nominal plan kept as sample 0, the others
+the nominal plus N(0, sigma^2) in action space, piecewise constant per env step or
+linear between ``--knots`` spline knots), pick the cheapest, execute its first env
+step and shift the plan. Cost per planned env step t (object pose vs goal)::
+
+    min((d_pos / pos_scale)^2 + (d_rot / rot_scale)^2, cap) + drop · 1[z < 0.08 m]
+
+(``--cost linear``: d_pos / pos_scale + d_rot / rot_scale instead of the squares) summed
+over t, the last step weighted ``--terminal``. ``--temperature T > 0`` makes it MPPI:
+the next plan is the samples' mean weighted by exp(−cost / (T · SD of the costs)). The executed actions are then
+replayed through the jitted env (``env.step``, the same code training uses) and success
+is read from it, so the number reported is the env's own, not the planner's.
+
+    python -m experiments.hand_mpc_probe hand_block --goals 20 --horizon 8 --samples 32 --threads 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import mujoco.rollout
+import numpy as np
+
+from goaljax.envs import make
+from goaljax.envs.physics.base import STATE_SPEC
+
+DROPPED_Z = 0.08  # the object rests at z 0.14-0.18 m on the palm; below 8 cm it fell
+
+
+def quat_angle(qa, qb):
+    """Rotation angle 2·arccos(w of qa·conj(qb)) as the reference computes it (no abs)."""
+    w = (qa[..., 0] * qb[..., 0] + qa[..., 1] * qb[..., 1] + qa[..., 2] * qb[..., 2] + qa[..., 3] * qb[..., 3])
+    return 2.0 * np.arccos(np.clip(w, -1.0, 1.0))
+
+
+class Planner:
+    def __init__(self, env, a):
+        self.env, self.a = env, a
+        m = env.mj_model
+        self.m = m
+        self.datas = [mujoco.MjData(m) for _ in range(max(a.threads, 1))]
+        self.exec_data = mujoco.MjData(m)
+        self.runner = mujoco.rollout.Rollout(nthread=a.threads)
+        self.obj_q = env._obj_q
+        r = np.asarray(m.actuator_ctrlrange, np.float64)
+        self.center, self.half, self.lo, self.hi = (r[:, 1] + r[:, 0]) / 2, (r[:, 1] - r[:, 0]) / 2, r[:, 0], r[:, 1]
+        self.nfull = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        self.rng = np.random.default_rng(a.seed)
+
+    def ctrl(self, u):
+        return np.clip(self.center + u * self.half, self.lo, self.hi)
+
+    def expand(self, knots):
+        """(S, K, 20) knots -> (S, H, 20) per-env-step actions (linear between knots)."""
+        a = self.a
+        if a.knots == 0:
+            return knots
+        t = np.linspace(0, a.knots - 1, a.horizon)
+        i0 = np.floor(t).astype(int).clip(0, a.knots - 2)
+        w = (t - i0)[None, :, None]
+        return knots[:, i0] * (1 - w) + knots[:, i0 + 1] * w
+
+    def cost(self, obj_qpos, goal):
+        """obj_qpos (S, H, 7) at each planned env step's end -> (S,) cost."""
+        a = self.a
+        d_pos = np.linalg.norm(obj_qpos[..., :3] - goal[:3], axis=-1)
+        if self.env.ignore_z:  # pen: the goal's z Euler angle is copied into the achieved one
+            d_rot = np.asarray(self.env.goal_distances(jnp.asarray(obj_qpos, jnp.float32),
+                                                       jnp.broadcast_to(jnp.asarray(goal, jnp.float32),
+                                                                        obj_qpos.shape)))[1]
+        else:
+            d_rot = quat_angle(obj_qpos[..., 3:], goal[3:])
+        if a.cost == "linear":  # no quadratic blow-up far from the goal: both terms keep pulling
+            c = np.minimum(d_pos / a.pos_scale + d_rot / a.rot_scale, a.cap)
+        else:
+            c = np.minimum((d_pos / a.pos_scale) ** 2 + (d_rot / a.rot_scale) ** 2, a.cap)
+        c = c + a.drop * (obj_qpos[..., 2] < DROPPED_Z)
+        c[:, -1] *= a.terminal
+        return c.sum(-1)
+
+    def episode(self, row, goal):
+        """One episode from integration-state ``row`` toward ``goal``: (H_env, 20) actions."""
+        a, m, d = self.a, self.m, self.exec_data
+        H = self.env.episode_length
+        K = a.knots if a.knots else a.horizon
+        nominal = np.zeros((K, 20))
+        mujoco.mj_setState(m, d, row, STATE_SPEC)
+        actions = []
+        full = np.empty(self.nfull)
+        for _ in range(H):
+            mujoco.mj_getState(m, d, full, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+            noise = self.rng.normal(0.0, a.sigma, (a.samples, K, 20))
+            noise[0] = 0.0
+            knots = np.clip(nominal[None] + noise, -1.0, 1.0)
+            u = self.expand(knots)  # (S, horizon, 20)
+            ctrl = np.repeat(self.ctrl(u), self.env.n_substeps, axis=1)  # (S, horizon*20, nu)
+            init = np.broadcast_to(full, (a.samples, self.nfull))
+            warm = np.broadcast_to(d.qacc_warmstart, (a.samples, m.nv))
+            state, _ = self.runner.rollout(m, self.datas, init, ctrl, initial_warmstart=warm)
+            ends = state[:, self.env.n_substeps - 1 :: self.env.n_substeps]  # (S, horizon, nfull)
+            obj = ends[..., 1 + self.obj_q : 8 + self.obj_q]
+            cost = self.cost(obj, goal)
+            best = int(np.argmin(cost))
+            if a.temperature > 0:  # MPPI: the cost-weighted mean of the samples becomes the plan
+                w = np.exp(-(cost - cost.min()) / (a.temperature * max(np.std(cost), 1e-9)))
+                plan_knots = np.tensordot(w / w.sum(), knots, axes=1)  # (K, 20)
+                plan_u = self.expand(plan_knots[None])[0]
+            else:  # predictive sampling: the best sample
+                plan_knots, plan_u = knots[best], u[best]
+            act = plan_u[0].astype(np.float32).astype(np.float64)  # what env.step receives
+            actions.append(act)
+            d.ctrl[:] = self.ctrl(act)
+            mujoco.mj_step(m, d, nstep=self.env.n_substeps)
+            # shift the plan: the best sample's knots, advanced by one env step
+            if a.knots:
+                t = np.linspace(0, a.knots - 1, a.horizon)
+                shifted = np.concatenate([plan_u[1:], plan_u[-1:]])
+                nominal = np.stack([shifted[np.argmin(np.abs(t - k))] for k in range(a.knots)])
+            else:
+                nominal = np.concatenate([plan_knots[1:], plan_knots[-1:]])
+        return np.stack(actions)
+
+
+def replay(env, s0, actions):
+    """The env's own success after the planned actions (jitted, as in training)."""
+    def step(s, u):
+        s = jax.vmap(env.step)(s, u)
+        return s, None
+
+    s, _ = jax.jit(lambda s, u: jax.lax.scan(step, s, u))(s0, jnp.asarray(np.swapaxes(actions, 0, 1), jnp.float32))
+    return s
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("task", choices=["hand_block", "hand_egg", "hand_pen"])
+    p.add_argument("--goals", type=int, default=20)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--samples", type=int, default=32)
+    p.add_argument("--horizon", type=int, default=8, help="planned env steps")
+    p.add_argument("--knots", type=int, default=0, help="spline knots over the horizon (0: one per env step)")
+    p.add_argument("--sigma", type=float, default=0.25, help="sample std in action space ([-1, 1])")
+    p.add_argument("--pos_scale", type=float, default=0.01)
+    p.add_argument("--rot_scale", type=float, default=0.1)
+    p.add_argument("--cap", type=float, default=400.0)
+    p.add_argument("--drop", type=float, default=0.0, help="cost per planned step with the object below 8 cm")
+    p.add_argument("--terminal", type=float, default=3.0)
+    p.add_argument("--cost", choices=["quadratic", "linear"], default="quadratic")
+    p.add_argument("--temperature", type=float, default=0.0,
+                   help="MPPI temperature in units of the samples' cost SD (0: take the best sample)")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--out", default=None, help="append one JSON line of results here")
+    a = p.parse_args(argv)
+    env = make(a.task, "native", model="reference", num_threads=1)
+    s0 = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(a.seed), a.goals))
+    rows = env.backend.to_state_row(s0.physics)
+    goals = np.asarray(s0.desired_goal, np.float64)
+    planner = Planner(env, a)
+    acts, secs = [], []
+    for i in range(a.goals):
+        t0 = time.time()
+        acts.append(planner.episode(rows[i], goals[i]))
+        secs.append(time.time() - t0)
+        print(f"goal {i}: {secs[-1]:.1f} s", flush=True)
+    s = replay(env, s0, np.stack(acts))
+    d_pos, d_rot = map(np.asarray, env.goal_distances(s.achieved_goal, s.desired_goal))
+    res = {"task": a.task, **{k: v for k, v in vars(a).items() if k not in ("task", "out")},
+           "success": float(np.asarray(s.success).mean()), "per_goal": [int(x) for x in np.asarray(s.success)],
+           "d_pos_cm_median": float(np.median(d_pos) * 100), "d_rot_median": float(np.median(d_rot)),
+           "dropped": float((np.asarray(s.achieved_goal)[:, 2] < DROPPED_Z).mean()),
+           "s_per_episode": float(np.mean(secs))}
+    print(json.dumps(res), flush=True)
+    if a.out:
+        with open(a.out, "a") as f:
+            f.write(json.dumps(res) + "\n")
+
+
+if __name__ == "__main__":
+    main()
