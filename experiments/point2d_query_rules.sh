@@ -21,10 +21,16 @@ run q95_none --confidence none --query_rule recent_quantile --query_candidates 0
 run absolute_none --confidence none
 run absolute_quantile --confidence quantile
 run q80_quantile --confidence quantile --query_rule recent_quantile --query_candidates 0 --query_quantile 0.8
+# one candidate: no selection at all, so bayesian and none differ only in how the imitator
+# is trained (with dropout, for MC dropout, or plain)
+run one_bayesian --confidence bayesian --query_candidates 1
+run one_none --confidence none --query_candidates 1
+run one_bayesian_p01 --confidence bayesian --query_candidates 1 --dropout 0.01  # the same, 10x less dropout
 r=experiments/results
 all="$r/point2d_rule_absolute_bayesian $r/point2d_rule_absolute_quantile $r/point2d_rule_absolute_none
   $r/point2d_rule_q80_bayesian $r/point2d_rule_q80_quantile $r/point2d_rule_q80_none $r/point2d_rule_q95_bayesian
-  $r/point2d_rule_q95_none"
+  $r/point2d_rule_q95_none $r/point2d_rule_one_bayesian $r/point2d_rule_one_none
+  $r/point2d_rule_one_bayesian_p01"
 python -m goaljax.plot $all -o $r/point2d_rule_curves.png --title "point2d: when to query, 5 seeds"
 python -m goaljax.plot $r/point2d_rule_absolute_bayesian $r/point2d_rule_q80_bayesian $r/point2d_rule_q95_bayesian \
   --queries -o $r/point2d_rule_queries.png
