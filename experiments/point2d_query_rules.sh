@@ -26,11 +26,12 @@ run q80_quantile --confidence quantile --query_rule recent_quantile --query_cand
 run one_bayesian --confidence bayesian --query_candidates 1
 run one_none --confidence none --query_candidates 1
 run one_bayesian_p01 --confidence bayesian --query_candidates 1 --dropout 0.01  # the same, 10x less dropout
+run one_none_dropout --confidence none --query_candidates 1 --imitator_train_dropout 0.1  # none, fitted as bayesian
 r=experiments/results
 all="$r/point2d_rule_absolute_bayesian $r/point2d_rule_absolute_quantile $r/point2d_rule_absolute_none
   $r/point2d_rule_q80_bayesian $r/point2d_rule_q80_quantile $r/point2d_rule_q80_none $r/point2d_rule_q95_bayesian
   $r/point2d_rule_q95_none $r/point2d_rule_one_bayesian $r/point2d_rule_one_none
-  $r/point2d_rule_one_bayesian_p01"
+  $r/point2d_rule_one_bayesian_p01 $r/point2d_rule_one_none_dropout"
 python -m goaljax.plot $all -o $r/point2d_rule_curves.png --title "point2d: when to query, 5 seeds"
 python -m goaljax.plot $r/point2d_rule_absolute_bayesian $r/point2d_rule_q80_bayesian $r/point2d_rule_q95_bayesian \
   --queries -o $r/point2d_rule_queries.png

@@ -88,6 +88,8 @@ class GoalConfig:
                                      "none (query failed episodes at random)")
     num_dropout_masks: int = _f(500, "dropout masks D for bayesian confidence (paper: 500; grid 100/500/1000)")
     dropout: float = _f(0.1, "imitator dropout probability, before every weight layer")
+    imitator_train_dropout: Optional[float] = _f(None, "dropout while the imitator is fitted (default: --dropout "
+                                                       "for bayesian, as MC dropout needs; 0 for quantile and none)")
     query_budget: Optional[int] = _f(None, "queries per run (default: the task's recipe)", recipe=True)
     query_threshold: Optional[float] = _f(None, "t_qry: query when C >= t_qry (default 0, docs/goal.md; "
                                                 "paper: Fetch 0.32/0.43, Hand 0.58/0.27 on an unstated scale)")
@@ -187,6 +189,8 @@ def resolve_defaults(cfg: Config) -> Config:
                             demo_in_batch=pick(g.demo_in_batch, True),
                             query_budget=pick(g.query_budget, r["query_budget"]),
                             query_threshold=pick(g.query_threshold, QUERY_THRESHOLD),
+                            imitator_train_dropout=pick(g.imitator_train_dropout,
+                                                        g.dropout if g.confidence == "bayesian" else 0.0),
                             num_demos=pick(g.num_demos, r["num_demos"]))
     return dataclasses.replace(cfg, env=e, ddpg=d, goal=g)
 
@@ -298,6 +302,8 @@ def validate_goal(cfg: Config) -> None:
     for k, v in nonneg.items():
         if v < 0:
             raise ConfigError(f"--{k} must be >= 0, got {v}")
+    if not 0 <= g.imitator_train_dropout < 1:
+        raise ConfigError(f"--imitator_train_dropout must be in [0, 1), got {g.imitator_train_dropout}")
     for k in ("dropout", "demo_noise_prob", "lambda2_decay"):
         if not 0 <= getattr(g, k) <= 1:
             raise ConfigError(f"--{k} must be in [0, 1], got {getattr(g, k)}")

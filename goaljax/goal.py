@@ -309,7 +309,7 @@ def make_goal_trainer(env, base: Trainer, demonstrator: Callable) -> GoalTrainer
     """GoAL around ``base`` (whose config has its defaults resolved: config.resolve_defaults)."""
     gc = base.cfg.goal
     imitator = Imitator.make(gc.confidence, gc.imitator_hidden, gc.imitator_layers, env.action_size,
-                             gc.imitator_lr, gc.dropout, gc.num_dropout_masks)
+                             gc.imitator_lr, gc.dropout, gc.num_dropout_masks, gc.imitator_train_dropout)
     window = max(1, int(round(gc.relabel_window * env.episode_length)))
     return GoalTrainer(base, demonstrator, imitator, float(gc.query_threshold), int(gc.query_budget), window,
                        number_or_off(gc.q_filter_eta, "q_filter_eta"))

@@ -88,14 +88,16 @@ class Imitator:
     net: Net
     tx: optax.GradientTransformation
     confidence: str  # "bayesian" | "quantile" | "none"
-    dropout: float
+    dropout: float  # of the D networks that score the Bayesian confidence
     num_masks: int
+    train_dropout: float  # while the imitator is fitted (MC dropout needs it; the others default to 0)
 
     @staticmethod
     def make(confidence: str, hidden: int, layers: int, action_size: int, lr: float, dropout: float,
-             num_masks: int) -> "Imitator":
+             num_masks: int, train_dropout: float) -> "Imitator":
         n_out = len(QUANTILES) if confidence == "quantile" else 1
-        return Imitator(Net(hidden, layers, action_size, n_out), optax.adam(lr), confidence, dropout, num_masks)
+        return Imitator(Net(hidden, layers, action_size, n_out), optax.adam(lr), confidence, dropout, num_masks,
+                        train_dropout)
 
     def init(self, key, obs_size: int, goal_size: int):
         return self.net.init(key, jnp.zeros((1, obs_size)), jnp.zeros((1, goal_size)))
@@ -106,15 +108,15 @@ class Imitator:
         return out[..., 1, :] if self.confidence == "quantile" else out[..., 0, :]
 
     def loss(self, params, no, ng, a, key):
+        masks = None
+        if self.train_dropout > 0:  # MC dropout: fitted with its dropout on
+            masks = dropout_masks(key, layer_widths(self.net, no.shape[-1] + ng.shape[-1]), no.shape[:-1],
+                                  self.train_dropout)
+        out = self.net.apply(params, no, ng, masks)
         if self.confidence == "quantile":  # Eq. 4, the three heads fitted jointly
-            out = self.net.apply(params, no, ng)
             qs = jnp.asarray(QUANTILES)[:, None]
             return jnp.mean(pinball(a[..., None, :] - out, qs))
-        masks = None
-        if self.confidence == "bayesian":  # trained with its dropout on (MC dropout)
-            masks = dropout_masks(key, layer_widths(self.net, no.shape[-1] + ng.shape[-1]), no.shape[:-1],
-                                  self.dropout)
-        return jnp.mean((self.net.apply(params, no, ng, masks)[..., 0, :] - a) ** 2)
+        return jnp.mean((out[..., 0, :] - a) ** 2)
 
     def confidence_of(self, params, no, ng, key):
         """c(s, g) for a flat batch: (n,), and the quantile crossing rate (0 otherwise)."""

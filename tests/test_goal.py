@@ -370,3 +370,22 @@ def test_recent_quantile_queries_are_logged_with_their_c_and_threshold(tmp_path)
     from goaljax import plot
 
     assert plot.main([d, "--queries", "-o", str(tmp_path / "q.png")]) == 0
+
+
+def test_imitator_train_dropout_default_and_effect():
+    """MC dropout fits the imitator with its dropout on; quantile and none fit it plainly,
+    unless --imitator_train_dropout says otherwise (to compare selection alone)."""
+    from goaljax.config import Config, GoalConfig, resolve_defaults
+    from goaljax.imitator import Imitator
+
+    for conf, want in (("bayesian", 0.1), ("quantile", 0.0), ("none", 0.0)):
+        assert resolve_defaults(Config(goal=GoalConfig(confidence=conf))).goal.imitator_train_dropout == want
+    assert resolve_defaults(Config(goal=GoalConfig(confidence="none", imitator_train_dropout=0.3))) \
+        .goal.imitator_train_dropout == 0.3
+    o, g = jnp.ones((64, 3)), jnp.ones((64, 2))
+    a = jnp.zeros((64, 2))
+    for p_train in (0.0, 0.5):
+        imi = Imitator.make("none", 16, 2, 2, 1e-3, 0.1, 8, p_train)
+        params = imi.init(jax.random.PRNGKey(0), 3, 2)
+        l1, l2 = (float(imi.loss(params, o, g, a, jax.random.PRNGKey(k))) for k in (1, 2))
+        assert (l1 != l2) == (p_train > 0)  # the loss sees dropout masks only when asked
