@@ -78,6 +78,15 @@ def load_queries(d: str):
     return [json.loads(line)["goal"][:2] for line in open(path) if line.strip()]
 
 
+def _save(fig, out: str, suptitle=None) -> int:
+    if suptitle:
+        fig.suptitle(suptitle)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    print(out)
+    return 0
+
+
 def queries(runs, out: str, title) -> int:
     try:
         spent = {d: load_records(d) for d in runs}
@@ -115,12 +124,7 @@ def queries(runs, out: str, title) -> int:
         ax.set_yscale("log")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(out, dpi=120)
-    print(out)
-    return 0
+    return _save(fig, out, title)
 
 
 def coverage(runs, out: str, title, bins: int, extent) -> int:
@@ -143,12 +147,7 @@ def coverage(runs, out: str, title, bins: int, extent) -> int:
         covered = (h > 0).mean()
         ax.set_title(f"{os.path.basename(os.path.normpath(d))}\n{len(g)} queries, {covered:.0%} of cells", fontsize=9)
         fig.colorbar(im, ax=ax, fraction=0.046)
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(out, dpi=120)
-    print(out)
-    return 0
+    return _save(fig, out, title)
 
 
 def main(argv=None) -> int:
@@ -203,10 +202,7 @@ def main(argv=None) -> int:
     ax.legend()
     if a.title:
         ax.set_title(a.title)
-    fig.tight_layout()
-    fig.savefig(a.out, dpi=120)
-    print(a.out)
-    return 0
+    return _save(fig, a.out)
 
 
 if __name__ == "__main__":
