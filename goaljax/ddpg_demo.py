@@ -13,14 +13,13 @@ separate Ω minibatch (window relabeling), the critic on R only.
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, Optional
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
 from flax import struct
 
 from goaljax import replay
-from goaljax.config import number_or_off
 from goaljax.demos import AroundDDPG, DemoBuffer, as_replay, demo_add, demo_init, demo_sample, q_filter
 from goaljax.trainer import TRACE_COUNT, Carry, Trainer
 
@@ -36,8 +35,6 @@ class DemoTrainer(AroundDDPG):
     """DDPG+Demo around the DDPG+HER ``Trainer`` (same init/chunk interface)."""
 
     num_demos: int
-    window: int  # Ω's relabel window (--no-demo_in_batch only)
-    eta: Optional[float]  # None: no Q-filter
 
     def init(self, key) -> DemoCarry:
         e = self.base.env
@@ -101,6 +98,4 @@ class DemoTrainer(AroundDDPG):
 
 def make_ddpg_demo_trainer(env, base: Trainer, demonstrator: Callable) -> DemoTrainer:
     """DDPG+Demo around ``base`` (whose config has its defaults resolved)."""
-    gc = base.cfg.goal
-    window = max(1, int(round(gc.relabel_window * env.episode_length)))
-    return DemoTrainer(base, demonstrator, int(gc.num_demos), window, number_or_off(gc.q_filter_eta, "q_filter_eta"))
+    return DemoTrainer(base, demonstrator, int(base.cfg.goal.num_demos))

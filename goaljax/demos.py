@@ -10,7 +10,7 @@ Fig. 2): the relabel grid is sampled at train time, not materialized.
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable
+from typing import Callable, Optional
 
 import jax
 import jax.numpy as jnp
@@ -18,6 +18,7 @@ import numpy as np
 from flax import struct
 
 from goaljax import replay
+from goaljax.config import number_or_off
 from goaljax.trainer import SEED_AXIS, Trainer
 
 
@@ -132,6 +133,16 @@ class AroundDDPG:
     def gc(self):
         """The GoAL / demonstration settings (``cfg.goal``)."""
         return self.base.cfg.goal
+
+    @property
+    def window(self) -> int:
+        """Ω's relabel window N in steps (``--relabel_window`` × H, at least 1)."""
+        return max(1, int(round(self.gc.relabel_window * self.base.env.episode_length)))
+
+    @property
+    def eta(self) -> Optional[float]:
+        """The Q-filter's margin η; None: no Q-filter (``--q_filter_eta off``)."""
+        return number_or_off(self.gc.q_filter_eta, "q_filter_eta")
 
     def demo_rollout(self, s, key):
         """The demonstrator from env states ``s`` (batched), H steps: Episodes and final success."""

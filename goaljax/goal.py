@@ -46,7 +46,6 @@ import optax
 from flax import struct
 
 from goaljax import ddpg, replay
-from goaljax.config import number_or_off
 from goaljax.demos import (AroundDDPG, DemoBuffer, any_across_seeds, as_replay, demo_add, demo_entries, demo_init,
                            demo_sample, q_filter)
 from goaljax.imitator import Imitator
@@ -84,8 +83,8 @@ def recent_init(window: int) -> RecentScores:
 def recent_threshold(r: RecentScores, q: float):
     """t_qry of the recent-quantile rule: the q-quantile of the remembered scores (+inf
     while fewer than MIN_RECENT are known: no query is decided on too little)."""
-    n = jnp.sum(jnp.isfinite(r.c))
-    return jnp.where(n >= MIN_RECENT, jnp.nanquantile(jnp.where(jnp.isfinite(r.c), r.c, jnp.nan), q), jnp.inf)
+    n = jnp.sum(~jnp.isnan(r.c))  # recent_push is given finite scores only
+    return jnp.where(n >= MIN_RECENT, jnp.nanquantile(r.c, q), jnp.inf)
 
 
 def recent_push(r: RecentScores, scores, mask) -> RecentScores:
@@ -117,8 +116,6 @@ class GoalTrainer(AroundDDPG):
     imitator: Imitator
     threshold: float
     budget: int
-    window: int
-    eta: Optional[float]  # None: no Q-filter
 
     # ----- setup -------------------------------------------------------------------
     def init(self, key) -> GoalCarry:
@@ -310,6 +307,4 @@ def make_goal_trainer(env, base: Trainer, demonstrator: Callable) -> GoalTrainer
     gc = base.cfg.goal
     imitator = Imitator.make(gc.confidence, gc.imitator_hidden, gc.imitator_layers, env.action_size,
                              gc.imitator_lr, gc.dropout, gc.num_dropout_masks, gc.imitator_train_dropout)
-    window = max(1, int(round(gc.relabel_window * env.episode_length)))
-    return GoalTrainer(base, demonstrator, imitator, float(gc.query_threshold), int(gc.query_budget), window,
-                       number_or_off(gc.q_filter_eta, "q_filter_eta"))
+    return GoalTrainer(base, demonstrator, imitator, float(gc.query_threshold), int(gc.query_budget))

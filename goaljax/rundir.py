@@ -84,11 +84,18 @@ def restore_checkpoint(mngr, step: int, abstract_carry):
     return r["carry"], r["host"]
 
 
+def _part_reader(ckpt_dir):
+    """A manager over ``ckpt_dir`` that can read a part of a checkpoint's carry."""
+    import orbax.checkpoint as ocp
+
+    return ocp.CheckpointManager(os.path.abspath(str(ckpt_dir)), item_handlers={
+        "carry": ocp.PyTreeCheckpointHandler(), "host": ocp.JsonCheckpointHandler()})
+
+
 def _restore_part(ckpt_dir, step: int, abstract_carry):
     import orbax.checkpoint as ocp
 
-    m = ocp.CheckpointManager(os.path.abspath(str(ckpt_dir)), item_handlers={
-        "carry": ocp.PyTreeCheckpointHandler(), "host": ocp.JsonCheckpointHandler()})
+    m = _part_reader(ckpt_dir)
     dev = jax.sharding.SingleDeviceSharding(jax.devices()[0])
     args = jax.tree.map(lambda _: ocp.ArrayRestoreArgs(sharding=dev), abstract_carry)
     try:
@@ -115,9 +122,7 @@ def restore_policy(d: str, step: int) -> tuple[dict, dict]:
     A GoAL or DDPG+Demo carry wraps the DDPG one under ``base``."""
     import orbax.checkpoint as ocp
 
-    mngr = ocp.CheckpointManager(os.path.abspath(os.path.join(d, CKPT)),
-                                 item_handlers={"carry": ocp.PyTreeCheckpointHandler(),
-                                                "host": ocp.JsonCheckpointHandler()})
+    mngr = _part_reader(os.path.join(d, CKPT))
     try:
         tree = mngr.item_metadata(step)["carry"].tree
         wrapped = "base" in tree
