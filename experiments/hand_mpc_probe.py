@@ -173,10 +173,14 @@ def main(argv=None):
         print(f"goal {i}: {secs[-1]:.1f} s", flush=True)
     s = replay(env, s0, np.stack(acts))
     d_pos, d_rot = map(np.asarray, env.goal_distances(s.achieved_goal, s.desired_goal))
+    err = np.asarray(s.desired_goal)[:, :3] - np.asarray(s.achieved_goal)[:, :3]
+    dz, dxy = err[:, 2], np.linalg.norm(err[:, :2], axis=-1)  # dz > 0: the object ended below its goal
     res = {"task": a.task, **{k: v for k, v in vars(a).items() if k not in ("task", "out")},
            "success": float(np.asarray(s.success).mean()), "per_goal": [int(x) for x in np.asarray(s.success)],
            "d_pos_cm_median": float(np.median(d_pos) * 100), "d_rot_median": float(np.median(d_rot)),
            "dropped": float((np.asarray(s.achieved_goal)[:, 2] < DROPPED_Z).mean()),
+           # where the position error lies: height (the goal is 0-6 cm above the start) vs along the palm
+           "dz_cm_median": float(np.median(dz) * 100), "dxy_cm_median": float(np.median(dxy) * 100),
            "s_per_episode": float(np.mean(secs))}
     print(json.dumps(res), flush=True)
     if a.out:

@@ -77,8 +77,13 @@ class RunConfig:
     time_limit: Optional[float] = _f(None, "seconds: stop, with a checkpoint, after the first chunk that ends "
                                            "past this much time in this sitting (--resume goes on); "
                                            "a resume does not inherit it")
+    max_physics_fault_rate: float = _f(0.01, "stop the run when, in a chunk, more than this fraction of the "
+                                             "collected episodes had a physics fault (MuJoCo reset the "
+                                             "simulation: bad qpos/qvel/qacc; 1: never stop)")
     logdir: Optional[str] = _f(None, "output directory (default runs/<task>-<algo>-<seed>)")
-    resume: Optional[str] = _f(None, "continue the run in this log dir from its last checkpoint")
+    resume: Optional[str] = _f(None, "continue the run in this log dir from its last readable checkpoint")
+    resume_step: Optional[int] = _f(None, "with --resume: continue from this checkpoint (a chunk number) "
+                                          "instead of the last; the newer ones are set aside, not deleted")
 
 
 @dataclass(frozen=True)
@@ -270,6 +275,10 @@ def validate(cfg: Config) -> Config:
     if d.noise_eps < 0:
         raise ConfigError(f"--noise_eps must be >= 0, got {d.noise_eps}")
     stop_threshold(r)  # raises on a bad --stop_success
+    if not 0 <= r.max_physics_fault_rate <= 1:
+        raise ConfigError(f"--max_physics_fault_rate must be in [0, 1], got {r.max_physics_fault_rate}")
+    if r.resume_step is not None and r.resume is None:
+        raise ConfigError(f"--resume_step {r.resume_step} needs --resume DIR")
     if r.time_limit is not None and not r.time_limit > 0:
         raise ConfigError(f"--time_limit must be positive (seconds), got {r.time_limit}")
     if not 0 < d.gamma < 1:

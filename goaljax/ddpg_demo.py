@@ -21,7 +21,7 @@ from flax import struct
 
 from goaljax import replay
 from goaljax.demos import AroundDDPG, DemoBuffer, as_replay, demo_add, demo_init, demo_sample, q_filter
-from goaljax.trainer import TRACE_COUNT, Carry, Trainer
+from goaljax.trainer import TRACE_COUNT, Carry, Trainer, collect_metrics
 
 
 @struct.dataclass
@@ -90,7 +90,7 @@ class DemoTrainer(AroundDDPG):
         c = c.replace(base=self.base.store(c.base, eps, k_store))
         c, losses = self.update(c, k_upd)
         c = c.replace(base=c.base.replace(key=key, iteration=c.base.iteration + 1))
-        return c, {"train_success": s_T.success.mean(), **losses}
+        return c, {**collect_metrics(s_T), **losses}
 
     def chunk(self, c: DemoCarry):
         return self.chunk_of(c, lambda c: {"queries_used": jnp.zeros((), jnp.int32)})

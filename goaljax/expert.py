@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from goaljax import rundir
-from goaljax.rundir import MANIFEST, PARAMS, POLICY_KEYS, read_params, save
+from goaljax.rundir import MANIFEST, PARAMS, POLICY_KEYS, read_json, read_params, save
 
 EXPERT_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "experts")
 SCRIPTED = "scripted"
@@ -102,7 +102,7 @@ def load(task: str, path: str | None = None, env=None) -> Expert:
                               f"options: {options_for(task)}")
         raise ExpertError(f"{task}: no expert at {d} ({MANIFEST} missing)")
     try:
-        man = json.load(open(man_path))
+        man = read_json(man_path)
         sizes = (int(man["obs_size"]), int(man["goal_size"]), int(man["action_size"]))
         arch = man["architecture"]
     except (ValueError, KeyError, TypeError) as e:
@@ -283,7 +283,7 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
                      st, i, p_, host_st)
     for s_, c in snaps:  # the best evaluations' policies (rundir.snapshot_if_best)
         sd = os.path.join(os.path.abspath(run_dir), rundir.BEST, rundir.snapshot_name(s_, c))
-        info = json.load(open(os.path.join(sd, MANIFEST)))
+        info = read_json(os.path.join(sd, MANIFEST))
         p_ = read_params(os.path.join(sd, PARAMS))
         i = seeds.index(s_)
         consider(f"snapshot {c} seed {s_} (eval {info['eval_success']:.2f})",
@@ -332,7 +332,7 @@ def export(run_dir: str, out: str, seed: int | None = None, episodes: int = 1000
     }
     old = os.path.join(out, MANIFEST)
     if os.path.isfile(old) and not force:
-        prev = json.load(open(old))["success"]["rate"]
+        prev = read_json(old)["success"]["rate"]
         if prev > rate:
             print(f"kept the expert already in {out}: it measured {prev:.4f}, this one {rate:.4f} "
                   "(pass --force to replace it)", file=sys.stderr)
@@ -377,7 +377,7 @@ def main(argv=None) -> int:
     try:
         if a.cmd == "list":
             for t in available():
-                m = json.load(open(os.path.join(shipped_path(t), MANIFEST)))
+                m = read_json(os.path.join(shipped_path(t), MANIFEST))
                 s = m["success"]
                 print(f"{t:18s} success {s['rate']:.3f} over {s['episodes']} goals ({s['physics']}/{s['model']}); "
                       f"{m['algo']} {m['trained_env_steps']:,} env steps, seed {m['seed']}")

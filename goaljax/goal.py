@@ -49,7 +49,7 @@ from goaljax import ddpg, replay
 from goaljax.demos import (AroundDDPG, DemoBuffer, any_across_seeds, as_replay, demo_add, demo_entries, demo_init,
                            demo_sample, q_filter)
 from goaljax.imitator import Imitator
-from goaljax.trainer import TRACE_COUNT, Carry, Trainer, check_shape
+from goaljax.trainer import TRACE_COUNT, Carry, Trainer, check_shape, collect_metrics
 
 
 @struct.dataclass
@@ -294,7 +294,7 @@ class GoalTrainer(AroundDDPG):
         c = self.store(c, eps, k_store)
         c, losses = self.update(c, k_upd)
         c = c.replace(base=c.base.replace(key=key, iteration=c.base.iteration + 1))
-        m = {**m, "train_success": s_T.success.mean(), "imitator_loss_sum": lsum, "imitator_steps": paid,
+        m = {**m, **collect_metrics(s_T), "imitator_loss_sum": lsum, "imitator_steps": paid,
              "imitator_owed": c.owed, "lambda2": lambda2_at(self.gc, c.base.episodes), **losses}
         return c, m
 

@@ -8,6 +8,8 @@ A run directory (``--logdir``)::
     checkpoints/N/   orbax: the whole carry ("carry") and host counters ("host") after chunk N
     best/s<S>-c<N>/  policy snapshots of seed S's best evaluations (loadable experts)
     tb/              TensorBoard scalars
+    run.lock         held (flock) by the process that runs or resumes the run; holds its PID
+    checkpoints.set_aside/N/   checkpoints a resume passed over (unreadable, or newer than --resume_step)
 
 An expert directory (``goaljax/experts/<task>/``, ``best/...``, ``expert export --out``)::
 
@@ -20,9 +22,14 @@ module and neither imports the other's internals.
 
 from __future__ import annotations
 
+import errno
+import fcntl
 import json
+import logging
 import os
 import shutil
+import sys
+from contextlib import contextmanager
 
 import jax
 import numpy as np
@@ -36,34 +43,229 @@ MANIFEST = "manifest.json"
 PARAMS = "params"
 SAVING = (".tmp", ".old")  # suffixes of save()'s in-between folders (left behind if a save is killed)
 POLICY_KEYS = ("actor", "o_mean", "o_std", "g_mean", "g_std")
+LOCK = "run.lock"
+SET_ASIDE = CKPT + ".set_aside"
+ORBAX_TMP = ".orbax-checkpoint-tmp"  # orbax writes checkpoint N into N.orbax-checkpoint-tmp*, then renames it
+
+
+# ----- one process per run directory --------------------------------------------------------
+class LogdirLocked(RuntimeError):
+    pass
+
+
+class RunLock:
+    """An exclusive ``flock`` on ``d/run.lock`` for the life of a run or resume.
+
+    The kernel drops the lock when its holder exits, however it exits, so a lock left by a
+    dead process is free to take; the file still names that PID (a clean exit empties
+    it), and ``stale`` reports it. A second process finds the lock held and raises
+    ``LogdirLocked`` naming the holder's PID, having written nothing."""
+
+    def __init__(self, d: str):
+        self.path = os.path.join(d, LOCK)
+        self.stale = None  # PID of a holder that died without releasing (None: none)
+        self._fd = None
+
+    def acquire(self) -> "RunLock":
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as e:
+            holder = _read_pid(fd)
+            os.close(fd)
+            if e.errno in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
+                raise LogdirLocked(f"{os.path.dirname(self.path)} is in use by another run "
+                                   f"(PID {holder if holder is not None else 'unknown'}, {self.path}); "
+                                   "wait for it to end or pass another --logdir") from None
+            raise
+        old = _read_pid(fd)
+        self.stale = old if old is not None and old != os.getpid() else None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        if self._fd is not None:
+            try:
+                os.ftruncate(self._fd, 0)  # a clean exit: no PID left for the next holder to report
+            except OSError:
+                pass
+            os.close(self._fd)  # closing drops the flock
+            self._fd = None
+
+    def __enter__(self):
+        return self.acquire()
+
+    def __exit__(self, *exc):
+        self.release()
+
+
+def _read_pid(fd: int):
+    try:
+        txt = os.pread(fd, 32, 0).decode().strip()
+        return int(txt) if txt else None
+    except (OSError, ValueError):
+        return None
+
+
+def checkpoint_folders(d: str) -> list[int]:
+    """The steps of the checkpoint folders in ``d/checkpoints`` (from the listing: no orbax)."""
+    ck = os.path.join(d, CKPT)
+    return sorted(int(n) for n in (os.listdir(ck) if os.path.isdir(ck) else []) if n.isdigit())
 
 
 def latest_checkpoint(d: str):
-    ck = os.path.join(d, CKPT)
-    if not os.path.isdir(ck):
-        return None
-    steps = [int(n) for n in os.listdir(ck) if n.isdigit()]
-    return max(steps) if steps else None
+    steps = checkpoint_folders(d)
+    return steps[-1] if steps else None
+
+
+def read_json(path: str):
+    with open(path) as f:
+        return json.load(f)
+
+
+def read_lines(path: str) -> list[str]:
+    """The non-empty lines of a text file (none if it does not exist)."""
+    if not os.path.exists(path):
+        return []
+    with open(path) as f:
+        return [ln for ln in f if ln.strip()]
 
 
 def read_config(d: str) -> dict:
     """The raw config.json of run ``d`` (ValueError/KeyError/TypeError if corrupt)."""
-    return json.load(open(os.path.join(d, CONFIG)))
+    return read_json(os.path.join(d, CONFIG))
 
 
 def checkpoint_manager(d: str, keep: int | None = None, create: bool = False):
-    """The run's orbax CheckpointManager over ``d/checkpoints`` (items "carry" and "host")."""
+    """The run's orbax CheckpointManager over ``d/checkpoints`` (items "carry" and "host").
+    With ``create`` (the run's own, under its lock) it also removes what a killed save left."""
     import orbax.checkpoint as ocp
 
+    if create:
+        remove_partial_checkpoints(d)
     return ocp.CheckpointManager(os.path.abspath(os.path.join(d, CKPT)),
                                  options=ocp.CheckpointManagerOptions(max_to_keep=keep, create=create))
 
 
+def remove_partial_checkpoints(d: str) -> list[str]:
+    """Delete the temporary folders of checkpoint saves that did not finish; their names."""
+    ck = os.path.join(d, CKPT)
+    gone = [n for n in (os.listdir(ck) if os.path.isdir(ck) else []) if ORBAX_TMP in n]
+    for n in gone:
+        shutil.rmtree(os.path.join(ck, n), ignore_errors=True)
+    return gone
+
+
+class WriteError(RuntimeError):
+    """Something of a run could not be written (disk full, permission, I/O); ``str()`` is
+    the one line to show."""
+
+
+class CheckpointWriteError(WriteError):
+    pass
+
+
+def write_failure(what: str, ex: BaseException, d: str) -> WriteError:
+    """The one-line error for a failed write of ``what`` in run ``d``."""
+    good = latest_checkpoint(d)
+    last = (f"the last good checkpoint is {good}: continue with python -m goaljax.train --resume {d}"
+            if good is not None else "no checkpoint of this run was written")
+    return WriteError(f"{what} could not be written: {_root_cause(ex)} ({mib(free_bytes(d))} free); {last}")
+
+
+@contextmanager
+def quiet_orbax():
+    """orbax logs each failure of its background threads as an ERROR traceback before the
+    error reaches the caller: muted while we save or restore, and reported in one line."""
+    lg = logging.getLogger("absl")
+    level = lg.level
+    lg.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        lg.setLevel(level)
+
+
+@contextmanager
+def quiet_closed_loops():
+    """After a failed orbax write, tensorstore's I/O threads still call back into the event
+    loop orbax ran the write on and has closed: each callback's RuntimeError("Event loop is
+    closed") reaches ``sys.unraisablehook`` as a traceback, long after the failure itself
+    was reported. Those, and only those, are dropped while this is active."""
+    prev = sys.unraisablehook
+
+    def hook(u):
+        if isinstance(u.exc_value, RuntimeError) and str(u.exc_value) == "Event loop is closed":
+            return
+        prev(u)
+
+    sys.unraisablehook = hook
+    try:
+        yield
+    finally:
+        sys.unraisablehook = prev
+
+
+def _root_cause(ex: BaseException) -> str:
+    """Why a write failed, in words: the OS error where one is in the chain, else the message."""
+    seen, e = set(), ex
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        if isinstance(e, OSError) and e.errno:
+            return os.strerror(e.errno).lower()
+        e = e.__cause__ or e.__context__
+    msg = str(ex)
+    for code, words in ((errno.ENOSPC, "No space left on device"), (errno.EACCES, "Permission denied"),
+                        (errno.EDQUOT, "Disk quota exceeded"), (errno.EROFS, "Read-only file system")):
+        if words in msg or f"os_error_code='{code}'" in msg:
+            return os.strerror(code).lower()
+    return f"{type(ex).__name__}: {(msg.splitlines() or [''])[0][:160]}"
+
+
+def mib(n: float) -> str:
+    return f"{n / 2**20:,.1f} MiB"
+
+
+def free_bytes(d: str) -> int:
+    return shutil.disk_usage(d).free
+
+
+def dir_bytes(path: str) -> int:
+    return sum(os.path.getsize(os.path.join(r, f)) for r, _, fs in os.walk(path) for f in fs
+               if not os.path.islink(os.path.join(r, f)))
+
+
 def save_checkpoint(mngr, step: int, carry, host: dict) -> None:
+    """Write checkpoint ``step`` and wait for it. A failed write (no space, permission, I/O)
+    raises ``CheckpointWriteError`` with the reason, the space it needs and has, and the
+    last good checkpoint, after removing the partial folder."""
     import orbax.checkpoint as ocp
 
-    mngr.save(step, args=ocp.args.Composite(carry=ocp.args.StandardSave(carry), host=ocp.args.JsonSave(host)))
-    mngr.wait_until_finished()
+    d = os.path.dirname(str(mngr.directory))
+    try:
+        with quiet_orbax():
+            mngr.save(step, args=ocp.args.Composite(carry=ocp.args.StandardSave(carry),
+                                                    host=ocp.args.JsonSave(host)))
+            mngr.wait_until_finished()
+    except Exception as ex:  # noqa: BLE001 - orbax wraps OS errors in ValueError/RuntimeError
+        remove_partial_checkpoints(d)
+        shutil.rmtree(os.path.join(d, CKPT, str(step)), ignore_errors=True)
+        good = [s for s in (latest_checkpoint(d),) if s is not None and s != step]
+        size = (f"the last good one takes {mib(dir_bytes(os.path.join(d, CKPT, str(good[0]))))} on disk, "
+                if good else "")
+        last = (f"the last good checkpoint is {good[0]}: continue with python -m goaljax.train --resume {d}"
+                if good else "no checkpoint of this run was written")
+        raise CheckpointWriteError(
+            f"checkpoint {step} could not be written to {os.path.join(d, CKPT)}: {_root_cause(ex)} "
+            f"({size}up to {mib(tree_bytes(carry))} as the replay buffer fills; {mib(free_bytes(d))} free); "
+            f"the partial folder was removed; {last}") from None
+
+
+def tree_bytes(tree) -> int:
+    """Bytes of a pytree's arrays (concrete or jax.ShapeDtypeStruct)."""
+    return int(sum(np.prod(x.shape, dtype=np.int64) * np.dtype(x.dtype).itemsize for x in jax.tree.leaves(tree)))
 
 
 def restore_checkpoint(mngr, step: int, abstract_carry):
@@ -82,6 +284,32 @@ def restore_checkpoint(mngr, step: int, abstract_carry):
             raise
         return _restore_part(mngr.directory, step, abstract_carry)
     return r["carry"], r["host"]
+
+
+def restore_newest_readable(mngr, steps, abstract_carry):
+    """Try checkpoints ``steps`` newest first: (step, carry, host, [(step, why) unreadable])."""
+    bad = []
+    for step in sorted(steps, reverse=True):
+        try:
+            with quiet_orbax():
+                carry, host = restore_checkpoint(mngr, step, abstract_carry)
+            return step, carry, host, bad
+        except Exception as ex:  # noqa: BLE001 - any orbax/IO failure: try the next older one
+            bad.append((step, f"{type(ex).__name__}: {(str(ex).splitlines() or [''])[0][:160]}"))
+    return None, None, None, bad
+
+
+def set_aside(d: str, steps) -> str:
+    """Move checkpoints ``steps`` out of the manager's way (a resume from an older one
+    would write them again) into ``d/checkpoints.set_aside/``, nothing deleted; the folder."""
+    out = os.path.join(d, SET_ASIDE)
+    os.makedirs(out, exist_ok=True)
+    for s_ in steps:
+        dst, k = os.path.join(out, str(s_)), 1
+        while os.path.exists(dst):
+            dst, k = os.path.join(out, f"{s_}-{k}"), k + 1
+        os.replace(os.path.join(d, CKPT, str(s_)), dst)
+    return out
 
 
 def _part_reader(ckpt_dir):
@@ -154,6 +382,14 @@ def policy_params(carry) -> dict:
 
 
 # ----- expert directories ---------------------------------------------------------------
+class SaveError(OSError):
+    """An expert directory could not be written (``out`` is left as it was)."""
+
+    def __init__(self, out: str, cause: BaseException):
+        super().__init__(f"{out}: {_root_cause(cause)}")
+        self.out, self.cause = out, cause
+
+
 def read_params(path: str) -> dict:
     """The parameter tree saved by ``save`` (as host arrays)."""
     import orbax.checkpoint as ocp
@@ -169,12 +405,16 @@ def save(out: str, params, manifest: dict) -> None:
     out = os.path.abspath(out)
     tmp = out + SAVING[0]
     shutil.rmtree(tmp, ignore_errors=True)
-    os.makedirs(tmp)
-    with ocp.StandardCheckpointer() as ck:
-        ck.save(os.path.join(tmp, PARAMS), params)
-        ck.wait_until_finished()
-    with open(os.path.join(tmp, MANIFEST), "w") as f:
-        json.dump(manifest, f, indent=2)
+    try:
+        os.makedirs(tmp)
+        with quiet_orbax(), ocp.StandardCheckpointer() as ck:
+            ck.save(os.path.join(tmp, PARAMS), params)
+            ck.wait_until_finished()
+        with open(os.path.join(tmp, MANIFEST), "w") as f:
+            json.dump(manifest, f, indent=2)
+    except Exception as ex:  # noqa: BLE001 - orbax wraps OS errors; nothing of out is touched yet
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise SaveError(out, ex) from None
     if os.path.exists(out):
         old = out + SAVING[1]
         shutil.rmtree(old, ignore_errors=True)
@@ -204,7 +444,7 @@ def snapshots(d: str) -> dict:
     for n in sorted(os.listdir(root)) if os.path.isdir(root) else []:
         path = os.path.join(root, n, MANIFEST)
         if not n.endswith(SAVING) and os.path.isfile(path):  # not a save killed midway
-            info = json.load(open(path))
+            info = read_json(path)
             out.setdefault(int(info["seed"]), []).append((float(info["eval_success"]), int(info["chunk"])))
     return out
 
@@ -246,20 +486,26 @@ def prune_snapshots(d: str, k: int, after_chunk: int | None = None) -> None:
 def success_history(path: str, seeds) -> dict:
     """seed -> evaluation successes so far, from a metrics.jsonl."""
     hist = {s: [] for s in seeds}
-    if os.path.exists(path):
-        for ln in open(path):
-            if ln.strip():
-                row = json.loads(ln)
-                if row["seed"] in hist:
-                    hist[row["seed"]].append(row["success_rate"])
+    for ln in read_lines(path):
+        row = json.loads(ln)
+        if row["seed"] in hist:
+            hist[row["seed"]].append(row["success_rate"])
     return hist
+
+
+def _chunk_of(line: str) -> float:
+    """A metrics line's chunk; a line cut short by an interrupted write counts as after every one."""
+    try:
+        return json.loads(line).get("chunk", 0)
+    except ValueError:
+        return float("inf")
 
 
 def truncate_metrics(path: str, chunk: int) -> None:
     """Drop lines written after the checkpoint we resume from (they will be recomputed)."""
     if not os.path.exists(path):
         return
-    keep = [ln for ln in open(path) if ln.strip() and json.loads(ln).get("chunk", 0) <= chunk]
+    keep = [ln for ln in read_lines(path) if _chunk_of(ln) <= chunk]
     tmp = path + ".tmp"
     with open(tmp, "w") as f:
         f.writelines(keep)

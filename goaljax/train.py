@@ -34,7 +34,9 @@ class RunError(RuntimeError):
 
 # ----- argument handling, all before anything is compiled --------------------------------
 # What a resume may change (when to stop, what to keep); --time_limit is per sitting.
-RESUMABLE = ("total_env_steps", "stop_success", "stop_evals", "keep_best", "keep_checkpoints")
+RESUMABLE = ("total_env_steps", "stop_success", "stop_evals", "keep_best", "keep_checkpoints",
+             "max_physics_fault_rate")
+PER_SITTING = ("resume", "time_limit", "resume_step")
 
 
 def check_resume_flags(d: str, cfg: Config, saved: Config, given: set) -> None:
@@ -44,7 +46,7 @@ def check_resume_flags(d: str, cfg: Config, saved: Config, given: set) -> None:
 
     for k in sorted(given):
         name = k[3:] if k.startswith("no-") else k  # --no-FLAG of a boolean
-        if name in RESUMABLE + ("resume", "time_limit"):
+        if name in RESUMABLE + PER_SITTING:
             continue
         if name == "logdir":
             if os.path.abspath(cfg.run.logdir) != os.path.abspath(d):
@@ -74,8 +76,13 @@ def resolve(argv=None) -> Config:
             raise ConfigError(f"--resume {d}: {CONFIG} is unreadable or corrupt ({type(e).__name__})")
         if rundir.latest_checkpoint(d) is None:
             raise ConfigError(f"--resume {d}: no checkpoint in {os.path.join(d, CKPT)}")
+        have = rundir.checkpoint_folders(d)
+        if r.resume_step is not None and r.resume_step not in have:
+            raise ConfigError(f"--resume_step {r.resume_step}: no such checkpoint in {os.path.join(d, CKPT)} "
+                              f"(have: {', '.join(map(str, have))})")
         check_resume_flags(d, cfg, saved, given)
-        run = dataclasses.replace(saved.run, resume=d, logdir=d, time_limit=r.time_limit)  # per sitting
+        run = dataclasses.replace(saved.run, resume=d, logdir=d, time_limit=r.time_limit,
+                                  resume_step=r.resume_step)  # per sitting
         for k in RESUMABLE:
             if k in given:
                 run = dataclasses.replace(run, **{k: getattr(r, k)})
@@ -91,22 +98,32 @@ def resolve(argv=None) -> Config:
     if cfg.run.logdir is None:
         cfg = dataclasses.replace(cfg, run=dataclasses.replace(
             cfg.run, logdir=os.path.join("runs", f"{cfg.env.task}-{cfg.run.algo}-{cfg.run.seed}")))
-    check_logdir(cfg)
     return cfg
 
 
-def check_logdir(cfg: Config) -> None:
+def open_logdir(cfg: Config) -> "rundir.RunLock":
+    """Create the log dir and take its lock (``rundir.LogdirLocked`` if another process
+    holds it); then, under the lock, refuse a fresh run over an existing one."""
     d = cfg.run.logdir
-    if cfg.run.resume is None and os.path.exists(os.path.join(d, METRICS)):
-        raise ConfigError(f"--logdir {d} already holds a run; pass --resume {d} or another --logdir")
     try:
         os.makedirs(d, exist_ok=True)
-        probe = os.path.join(d, ".write_probe")
-        with open(probe, "w") as f:
-            f.write("ok")
-        os.remove(probe)
+        lock = rundir.RunLock(d).acquire()
     except OSError as e:
         raise ConfigError(f"--logdir {d} is not writable ({e.strerror})")
+    try:
+        if cfg.run.resume is None and os.path.exists(os.path.join(d, METRICS)):
+            raise ConfigError(f"--logdir {d} already holds a run; pass --resume {d} or another --logdir")
+        probe = os.path.join(d, ".write_probe")
+        try:
+            with open(probe, "w") as f:
+                f.write("ok")
+            os.remove(probe)
+        except OSError as e:
+            raise ConfigError(f"--logdir {d} is not writable ({e.strerror})")
+    except BaseException:
+        lock.release()
+        raise
+    return lock
 
 
 def held(history: dict, thr: float, k: int) -> bool:
@@ -132,13 +149,46 @@ class Progress:
         print(("\r" if self.tty else "") + line, end=end, file=sys.stderr, flush=True)
 
 
+class _Open:
+    """What a run holds open (the checkpoint manager, TensorBoard), closed on every path so
+    no orbax thread outlives it and no traceback appears at exit."""
+
+    def __init__(self):
+        self.mngr = self.tb = None
+
+    def close(self):
+        if self.tb is not None:
+            try:
+                self.tb.close()
+            except OSError:  # a full disk: the events file is the least of it
+                pass
+            self.tb = None
+        if self.mngr is not None:
+            try:
+                with rundir.quiet_orbax():
+                    self.mngr.close()
+            except Exception:  # noqa: BLE001 - a failed save has been reported already
+                pass
+            self.mngr = None
+
+
 def run(cfg: Config) -> int:
+    res = _Open()
+    with rundir.quiet_closed_loops():
+        try:
+            return _run(cfg, res)
+        finally:
+            res.close()
+
+
+def _run(cfg: Config, res: _Open) -> int:
     import jax
     import numpy as np
 
     from goaljax.envs import make
     from goaljax.expert import policy_meta
-    from goaljax.trainer import SEED_AXIS
+    from goaljax.interrupt import StopRequests, exit_code
+    from goaljax.trainer import PHYSICS_FAULTS, SEED_AXIS
 
     e, r = cfg.env, cfg.run
     env = make(e.task, e.physics, model=e.model, num_threads=e.num_threads)
@@ -156,37 +206,45 @@ def run(cfg: Config) -> int:
     meta = {"task": e.task, "physics": env.physics, "model": env.model, "jax": jax.__version__,
             "update_ratio": ratio}
     snap_meta = {**meta, **policy_meta(cfg, env)}
-    mngr = rundir.checkpoint_manager(d, keep=r.keep_checkpoints, create=True)
+    res.mngr = rundir.checkpoint_manager(d, keep=r.keep_checkpoints, create=True)
     init = jax.vmap(tr.init)
     chunk = jax.jit(jax.vmap(tr.chunk, axis_name=SEED_AXIS))
+    abstract = jax.eval_shape(init, keys)  # shapes from tracing only: nothing compiles for this
     start_chunk, wall0 = 0, 0.0
     if r.resume is not None:
-        step = mngr.latest_step()
-        # shapes from tracing only: a bad checkpoint fails here, before anything compiles
-        abstract = jax.eval_shape(init, keys)
-        try:
-            carry, host = rundir.restore_checkpoint(mngr, step, abstract)
-        except Exception as ex:  # noqa: BLE001 - report any orbax/IO failure in one line
-            msg = (str(ex).splitlines() or [""])[0][:200]
-            print(f"error: --resume {d}: checkpoint {step} is unreadable ({type(ex).__name__}: {msg})",
-                  file=sys.stderr)
+        have = sorted(res.mngr.all_steps())
+        tried = [r.resume_step] if r.resume_step is not None else have
+        step, carry, host, bad = rundir.restore_newest_readable(res.mngr, tried, abstract)
+        if step is None:  # a bad checkpoint fails here, before anything compiles
+            why = "; ".join(f"checkpoint {s} is unreadable ({w})" for s, w in bad)
+            if r.resume_step is not None and len(have) > 1:
+                why += f"; pick another with --resume_step (have: {', '.join(map(str, have))})"
+            print(f"error: --resume {d}: {why}", file=sys.stderr)
             return 2
+        for s, why in bad:
+            print(f"warning: --resume {d}: checkpoint {s} is unreadable ({why})", file=sys.stderr)
         start_chunk, wall0 = int(host["chunk"]), float(host["wall_s"])
+        at = f"{start_chunk * r.eval_every * per_iter:,} env steps/seed"
         if start_chunk >= n_chunks:
-            print(f"{d}: already at {start_chunk * r.eval_every * per_iter:,} env steps/seed; "
-                  "pass a larger --total_env_steps to continue", file=sys.stderr)
+            print(f"{d}: already at {at}; pass a larger --total_env_steps to continue", file=sys.stderr)
             return 0
+        newer = [s for s in have if s > step]
+        if newer:  # they would be written again: moved aside, not deleted
+            res.mngr.close()
+            where = rundir.set_aside(d, newer)
+            res.mngr = rundir.checkpoint_manager(d, keep=r.keep_checkpoints, create=True)
+            print(f"resuming from checkpoint {step}, not {newer[-1]}: the metrics after chunk {step} are "
+                  f"recomputed; checkpoint{'s' if len(newer) > 1 else ''} {', '.join(map(str, newer))} moved to "
+                  f"{where}", file=sys.stderr)
         rundir.truncate_metrics(os.path.join(d, METRICS), start_chunk)
         rundir.truncate_metrics(os.path.join(d, QUERIES), start_chunk)
         rundir.prune_snapshots(d, r.keep_best, after_chunk=start_chunk)
         history = rundir.success_history(os.path.join(d, METRICS), seeds)  # for --stop_success
         if thr is not None and held(history, thr, r.stop_evals):
             print(f"{d}: already met --stop_success {thr} (every seed, last {r.stop_evals} evaluations) at "
-                  f"{start_chunk * r.eval_every * per_iter:,} env steps/seed; pass a higher value or "
-                  "--stop_success off to continue", file=sys.stderr)
+                  f"{at}; pass a higher value or --stop_success off to continue", file=sys.stderr)
             return 0
-        print(f"resumed {d} at chunk {start_chunk} ({start_chunk * r.eval_every * per_iter:,} env steps/seed)",
-              file=sys.stderr)
+        print(f"resumed {d} at chunk {start_chunk} ({at})", file=sys.stderr)
     else:
         carry, history = jax.jit(init)(keys), {s: [] for s in seeds}
     # said once the run is sure to start (a bad resume stays a one-line error)
@@ -199,6 +257,11 @@ def run(cfg: Config) -> int:
         print(f"training {total:,} env steps per seed: --total_env_steps {r.total_env_steps:,} rounded up to "
               f"whole chunks of {r.eval_every} iterations x {e.num_envs} envs x {env.episode_length} steps "
               f"({r.eval_every * per_iter:,} env steps per evaluation)", file=sys.stderr)
+    base = abstract.base if hasattr(abstract, "base") else abstract  # GoAL / DDPG+Demo wrap the DDPG carry
+    msg = disk_space_warning(d, rundir.free_bytes(d), rundir.tree_bytes(abstract), rundir.tree_bytes(base.buffer),
+                             r.keep_checkpoints)
+    if msg:
+        print(msg, file=sys.stderr)
     tmp = os.path.join(d, CONFIG + ".tmp")
     with open(tmp, "w") as f:
         json.dump({**cfg.to_dict(), "resolved": meta}, f, indent=2)
@@ -206,72 +269,131 @@ def run(cfg: Config) -> int:
     try:
         from tensorboardX import SummaryWriter
 
-        tb = SummaryWriter(os.path.join(d, "tb"))
+        res.tb = SummaryWriter(os.path.join(d, "tb"))
     except ImportError:  # pragma: no cover - tensorboardX is a dependency
-        tb = None
+        pass
     progress = Progress(total, len(seeds))
     start_steps = start_chunk * r.eval_every * per_iter
+    faults_said = False
+    resume_cmd = f"python -m goaljax.train --resume {d}"
+    def now_msg(signum):
+        last = rundir.latest_checkpoint(d)
+        return (f"The last checkpoint is {last}; continue with {resume_cmd}" if last is not None
+                else "No checkpoint was written: nothing to resume")
+
     t0 = time.time()
-    for ci in range(start_chunk, n_chunks):
-        carry, m = chunk(carry)
-        m = jax.tree.map(np.asarray, jax.block_until_ready(m))
-        wall = wall0 + time.time() - t0
-        losses = np.stack([m["critic_loss"], m["actor_loss"]])
-        if not np.isfinite(losses).all():
-            print(f"error: non-finite loss in chunk {ci} (iterations {ci * r.eval_every}-"
-                  f"{(ci + 1) * r.eval_every - 1}); stopping, the last good checkpoint is kept in "
-                  f"{os.path.join(d, CKPT)}", file=sys.stderr)
+    with StopRequests(now_msg) as signals:
+        try:
+            for ci in range(start_chunk, n_chunks):
+                carry, m = chunk(carry)
+                m = jax.tree.map(np.asarray, jax.block_until_ready(m))
+                wall = wall0 + time.time() - t0
+                losses = np.stack([m["critic_loss"], m["actor_loss"]])
+                if not np.isfinite(losses).all():
+                    print(f"error: non-finite loss in chunk {ci} (iterations {ci * r.eval_every}-"
+                          f"{(ci + 1) * r.eval_every - 1}); stopping, the last good checkpoint is kept in "
+                          f"{os.path.join(d, CKPT)}", file=sys.stderr)
+                    return 1
+                steps = (ci + 1) * r.eval_every * per_iter
+                faults = m[PHYSICS_FAULTS].sum(-1)  # (seeds,) episodes of this chunk with a physics fault
+                with open(os.path.join(d, METRICS), "a") as f:
+                    for i, s in enumerate(seeds):
+                        row = {"seed": s, "env_steps": steps, "success_rate": float(m["eval_success"][i]),
+                               "queries_used": int(m["queries_used"][i]) if goal_algo else 0,
+                               "wall_s": round(wall, 3), "chunk": ci + 1,
+                               "iteration": (ci + 1) * r.eval_every,
+                               "train_success": float(m["train_success"][i].mean()),
+                               "critic_loss": float(m["critic_loss"][i].mean()),
+                               "actor_loss": float(m["actor_loss"][i].mean()),
+                               PHYSICS_FAULTS: int(faults[i])}
+                        if goal_algo:
+                            row.update(goal_metrics(m, i))
+                        f.write(json.dumps(row) + "\n")
+                        if res.tb is not None:
+                            for k, v in row.items():
+                                if k not in ("seed", "env_steps", "chunk", "iteration") and v is not None:
+                                    res.tb.add_scalar(f"seed{s}/{k}", v, steps)
+                if r.algo == "goal":
+                    _write_queries(os.path.join(d, QUERIES), m, seeds, ci, r.eval_every, per_iter)
+                episodes = len(seeds) * r.eval_every * e.num_envs
+                rate = float(faults.sum()) / episodes
+                if rate > r.max_physics_fault_rate:
+                    print(f"{fresh_line()}error: {fault_text(ci + 1, faults, episodes, d)}; above "
+                          f"--max_physics_fault_rate {r.max_physics_fault_rate:g}: stopping rather than training on "
+                          f"restarted simulations; the last good checkpoint, {rundir.latest_checkpoint(d)}, is kept "
+                          f"(--resume {d} --max_physics_fault_rate X goes on)", file=sys.stderr)
+                    return 1
+                if faults.sum() and not faults_said:  # said once; every chunk's count is in the metrics
+                    faults_said = True
+                    print(f"{fresh_line()}warning: {fault_text(ci + 1, faults, episodes, d)}", file=sys.stderr)
+                for i, s in enumerate(seeds):
+                    history[s].append(float(m["eval_success"][i]))
+                if r.keep_best:
+                    rundir.snapshot_if_best(d, carry, seeds, m["eval_success"], ci + 1, steps, wall, r.keep_best,
+                                            r.eval_episodes, snap_meta)
+                stop = thr is not None and held(history, thr, r.stop_evals)
+                out_of_time = r.time_limit is not None and time.time() - t0 >= r.time_limit
+                halt = stop or out_of_time or signals.requested
+                if (ci + 1) % r.checkpoint_every == 0 or ci + 1 == n_chunks or halt:
+                    rundir.save_checkpoint(res.mngr, ci + 1, carry, {"chunk": ci + 1, "wall_s": wall})
+                    rundir.prune_snapshots(d, r.keep_best)
+                progress(steps, start_steps, float(m["eval_success"].mean()), done=ci + 1 == n_chunks or halt)
+                if signals.requested:
+                    name = {2: "SIGINT", 15: "SIGTERM"}.get(signals.signum, str(signals.signum))
+                    print(f"stopped by {name} at {steps:,} env steps/seed; checkpoint {ci + 1} written; "
+                          f"continue with {resume_cmd}", file=sys.stderr)
+                    return exit_code(signals.signum)
+                if stop:
+                    print(f"stopped at {steps:,} env steps/seed: every seed's success >= {thr} in its last "
+                          f"{r.stop_evals} evaluations (--stop_success); checkpoint {ci + 1} written", file=sys.stderr)
+                    break
+                if out_of_time and ci + 1 < n_chunks:
+                    print(f"stopped at {steps:,} env steps/seed after {time.time() - t0:,.0f} s (--time_limit "
+                          f"{r.time_limit:g}); checkpoint {ci + 1} written; continue with {resume_cmd}",
+                          file=sys.stderr)
+                    break
+        except rundir.WriteError as ex:  # disk full, permission, I/O: one line, the last good checkpoint named
+            print(f"{fresh_line()}error: {ex}", file=sys.stderr)
             return 1
-        steps = (ci + 1) * r.eval_every * per_iter
-        with open(os.path.join(d, METRICS), "a") as f:
-            for i, s in enumerate(seeds):
-                row = {"seed": s, "env_steps": steps, "success_rate": float(m["eval_success"][i]),
-                       "queries_used": int(m["queries_used"][i]) if goal_algo else 0,
-                       "wall_s": round(wall, 3), "chunk": ci + 1,
-                       "iteration": (ci + 1) * r.eval_every,
-                       "train_success": float(m["train_success"][i].mean()),
-                       "critic_loss": float(m["critic_loss"][i].mean()),
-                       "actor_loss": float(m["actor_loss"][i].mean())}
-                if goal_algo:
-                    row.update(goal_metrics(m, i))
-                f.write(json.dumps(row) + "\n")
-                if tb is not None:
-                    for k, v in row.items():
-                        if k not in ("seed", "env_steps", "chunk", "iteration") and v is not None:
-                            tb.add_scalar(f"seed{s}/{k}", v, steps)
-        if r.algo == "goal":
-            _write_queries(os.path.join(d, QUERIES), m, seeds, ci, r.eval_every, per_iter)
-        for i, s in enumerate(seeds):
-            history[s].append(float(m["eval_success"][i]))
-        if r.keep_best:
-            rundir.snapshot_if_best(d, carry, seeds, m["eval_success"], ci + 1, steps, wall, r.keep_best, r.eval_episodes,
-                             snap_meta)
-        stop = thr is not None and held(history, thr, r.stop_evals)
-        out_of_time = r.time_limit is not None and time.time() - t0 >= r.time_limit
-        if (ci + 1) % r.checkpoint_every == 0 or ci + 1 == n_chunks or stop or out_of_time:
-            rundir.save_checkpoint(mngr, ci + 1, carry, {"chunk": ci + 1, "wall_s": wall})
-            rundir.prune_snapshots(d, r.keep_best)
-        progress(steps, start_steps, float(m["eval_success"].mean()), done=ci + 1 == n_chunks or stop or out_of_time)
-        if stop:
-            print(f"stopped at {steps:,} env steps/seed: every seed's success >= {thr} in its last "
-                  f"{r.stop_evals} evaluations (--stop_success); checkpoint {ci + 1} written", file=sys.stderr)
-            break
-        if out_of_time and ci + 1 < n_chunks:
-            print(f"stopped at {steps:,} env steps/seed after {time.time() - t0:,.0f} s (--time_limit "
-                  f"{r.time_limit:g}); checkpoint {ci + 1} written; continue with --resume {d}", file=sys.stderr)
-            break
-    if tb is not None:
-        tb.close()
-    mngr.close()
+        except rundir.SaveError as ex:
+            print(f"{fresh_line()}error: {rundir.write_failure(f'policy snapshot {ex.out}', ex.cause, d)}",
+                  file=sys.stderr)
+            return 1
+        except OSError as ex:  # appending metrics.jsonl / queries.jsonl
+            print(f"{fresh_line()}error: {rundir.write_failure(f'the metrics of {d}', ex, d)}", file=sys.stderr)
+            return 1
+    res.close()
     print(summary(d, seeds, time.time() - t0, n_chunks), file=sys.stderr)
     return 0
+
+
+def fault_text(chunk: int, faults, episodes: int, d: str) -> str:
+    return (f"physics faults in chunk {chunk}: {int(faults.sum())} of the {episodes:,} collected episodes "
+            f"({faults.sum() / episodes:.1%}) had a step MuJoCo reset to qpos0 (bad qpos/qvel/qacc) or that "
+            f"went non-finite (per seed: {', '.join(str(int(x)) for x in faults)}; physics_faults in "
+            f"{os.path.join(d, METRICS)})")
+
+
+def fresh_line() -> str:
+    """What starts a message on its own line after the progress bar (redrawn in place on a tty)."""
+    return "\n" if sys.stderr.isatty() else ""
+
+
+def disk_space_warning(d: str, free: int, size: int, buffer: int, keep: int):
+    """One line when ``free`` bytes hold fewer than keep + 1 checkpoints of up to ``size``
+    bytes each (the carry's; the replay buffer, ``buffer`` bytes, dominates it); else None."""
+    if free >= (keep + 1) * size:
+        return None
+    return (f"warning: {rundir.mib(free)} free under {d} holds fewer than --keep_checkpoints {keep} + 1 checkpoints "
+            f"of up to {rundir.mib(size)} each (the replay buffer is {rundir.mib(buffer)} of it); a checkpoint "
+            "that does not fit stops the run")
 
 
 def summary(d: str, seeds, sitting_s: float, n_chunks: int) -> str:
     """What a run left and where, printed when it ends (read back from its files)."""
     hist = {s: [] for s in seeds}
     last_steps, ckpt = 0, rundir.latest_checkpoint(d)
-    for ln in open(os.path.join(d, METRICS)) if os.path.exists(os.path.join(d, METRICS)) else []:
+    for ln in rundir.read_lines(os.path.join(d, METRICS)):
         row = json.loads(ln)
         if row["seed"] in hist:
             hist[row["seed"]].append((row["success_rate"], row["env_steps"]))
@@ -340,10 +462,23 @@ def _write_queries(path, m, seeds, ci, every, per_iter) -> None:
 def main(argv=None) -> int:
     try:
         cfg = resolve(argv)
-    except ConfigError as e:
+        lock = open_logdir(cfg)
+    except (ConfigError, rundir.LogdirLocked) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    return run(cfg)
+    try:
+        if lock.stale is not None:
+            print(f"note: took over the lock of {cfg.run.logdir} from PID {lock.stale}, which ended without "
+                  "releasing it", file=sys.stderr)
+        return run(cfg)
+    except KeyboardInterrupt:  # before the loop's own handling is installed (while compiling, restoring)
+        last = rundir.latest_checkpoint(cfg.run.logdir)
+        print(f"{fresh_line()}interrupted before training began; "
+              + (f"the last checkpoint is {last}: python -m goaljax.train --resume {cfg.run.logdir}"
+                 if last is not None else "no checkpoint was written"), file=sys.stderr)
+        return 130
+    finally:
+        lock.release()
 
 
 if __name__ == "__main__":

@@ -43,6 +43,17 @@ def check_episodes(eps: replay.Episodes, n, env) -> None:
     check_shape("episodes.u", eps.u, (n, H, a))
 
 
+PHYSICS_FAULTS = "physics_faults"  # rollout_from adds it to the final states' info: (n,) int32
+
+
+def collect_metrics(s_T) -> dict:
+    """Per-iteration metrics of the collected episodes (final states ``s_T``): their
+    success, and how many of them had a physics fault (a step MuJoCo reset or that went
+    non-finite: the rest of that episode starts over from qpos0)."""
+    return {"train_success": s_T.success.mean(),
+            PHYSICS_FAULTS: (s_T.info[PHYSICS_FAULTS] > 0).sum().astype(jnp.int32)}
+
+
 @struct.dataclass
 class Carry:
     params: ddpg.Params
@@ -116,14 +127,16 @@ class Trainer:
         def step(s, k):
             u = policy(s.obs, s.desired_goal, k)
             s2 = jax.vmap(e.step)(s, u)
-            return s2, (s.obs, s.achieved_goal, u)
+            return s2, (s.obs, s.achieved_goal, u, ~s2.info["physics_ok"])
 
-        s_T, (obs, ag, u) = jax.lax.scan(step, s, jax.random.split(key, e.episode_length))
+        s_T, (obs, ag, u, bad) = jax.lax.scan(step, s, jax.random.split(key, e.episode_length))
         sw = lambda x: jnp.swapaxes(x, 0, 1)  # (H, n, ...) → (n, H, ...)
         eps = replay.Episodes(
             obs=jnp.concatenate([sw(obs), s_T.obs[:, None]], 1),
             ag=jnp.concatenate([sw(ag), s_T.achieved_goal[:, None]], 1),
             g=s_T.desired_goal, u=sw(u))
+        # steps whose physics failed (MuJoCo reset the simulation, or it went non-finite)
+        s_T = s_T.replace(info={**s_T.info, PHYSICS_FAULTS: bad.sum(0).astype(jnp.int32)})
         return eps, s_T
 
     def collect(self, c: Carry, key):
@@ -188,11 +201,11 @@ class Trainer:
     def iteration(self, c: Carry, _=None):
         TRACE_COUNT["iteration"] += 1
         key, k_col, k_store, k_upd = jax.random.split(c.key, 4)
-        eps, success = self.collect(c, k_col)
+        eps, s_T = self.collect_states(c, k_col)
         c = self.store(c, eps, k_store)
         c, losses = self.update(c, k_upd)
         c = c.replace(key=key, iteration=c.iteration + 1)
-        return c, {"train_success": success.mean(), **losses}
+        return c, {**collect_metrics(s_T), **losses}
 
     def evaluate(self, c: Carry, key):
         _, success = self.rollout(c, key, self.cfg.run.eval_episodes, lambda o, g, k: self.act(c, o, g))
