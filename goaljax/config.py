@@ -64,6 +64,8 @@ class RunConfig:
     total_env_steps: int = _f(200_000, "training env steps per seed")
     seed: int = _f(0, "first seed; seeds are seed .. seed+num_seeds-1")
     num_seeds: int = _f(1, "seeds run together in ONE program (vmap)")
+    devices: str = _f("1", "local devices the seeds are sharded over: N or all (num_seeds divisible by N); "
+                           "a resume may change it")
     eval_every: int = _f(5, "iterations between evaluations (one compiled chunk)")
     eval_episodes: int = _f(100, "deterministic evaluation episodes on fresh goals")
     checkpoint_every: int = _f(1, "chunks between checkpoints")

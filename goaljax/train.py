@@ -36,7 +36,7 @@ class RunError(RuntimeError):
 # What a resume may change (when to stop, what to keep); --time_limit is per sitting.
 RESUMABLE = ("total_env_steps", "stop_success", "stop_evals", "keep_best", "keep_checkpoints",
              "max_physics_fault_rate")
-PER_SITTING = ("resume", "time_limit", "resume_step")
+PER_SITTING = ("resume", "time_limit", "resume_step", "devices")
 
 
 def check_resume_flags(d: str, cfg: Config, saved: Config, given: set) -> None:
@@ -82,12 +82,16 @@ def resolve(argv=None) -> Config:
                               f"(have: {', '.join(map(str, have))})")
         check_resume_flags(d, cfg, saved, given)
         run = dataclasses.replace(saved.run, resume=d, logdir=d, time_limit=r.time_limit,
-                                  resume_step=r.resume_step)  # per sitting
+                                  resume_step=r.resume_step, devices=r.devices)  # per sitting
         for k in RESUMABLE:
             if k in given:
                 run = dataclasses.replace(run, **{k: getattr(r, k)})
         cfg = dataclasses.replace(saved, run=run)
     cfg = validate(cfg)  # every default resolved: config.json records the values the run uses
+    if cfg.run.devices != "1":
+        from goaljax import sharding
+
+        sharding.device_count(cfg.run.devices, cfg.run.num_seeds)  # ConfigError: more than here, or uneven
     if needs_demonstrator(cfg.run.algo):
         from goaljax import expert
 
@@ -188,7 +192,8 @@ def _run(cfg: Config, res: _Open) -> int:
     from goaljax.envs import make
     from goaljax.expert import policy_meta
     from goaljax.interrupt import StopRequests, exit_code
-    from goaljax.trainer import PHYSICS_FAULTS, SEED_AXIS
+    from goaljax import sharding
+    from goaljax.trainer import PHYSICS_FAULTS
 
     e, r = cfg.env, cfg.run
     env = make(e.task, e.physics, model=e.model, num_threads=e.num_threads)
@@ -199,7 +204,8 @@ def _run(cfg: Config, res: _Open) -> int:
     total = n_chunks * r.eval_every * per_iter
     ratio = update_ratio(cfg, env.episode_length)
     seeds = list(range(r.seed, r.seed + r.num_seeds))
-    keys = jax.numpy.stack([jax.random.PRNGKey(s) for s in seeds])
+    n_dev = sharding.device_count(r.devices, r.num_seeds)
+    keys = sharding.place(jax.numpy.stack([jax.random.PRNGKey(s) for s in seeds]), n_dev)
 
     d = r.logdir
     thr = stop_threshold(r)
@@ -207,9 +213,9 @@ def _run(cfg: Config, res: _Open) -> int:
             "update_ratio": ratio}
     snap_meta = {**meta, **policy_meta(cfg, env)}
     res.mngr = rundir.checkpoint_manager(d, keep=r.keep_checkpoints, create=True)
-    init = jax.vmap(tr.init)
-    chunk = jax.jit(jax.vmap(tr.chunk, axis_name=SEED_AXIS))
-    abstract = jax.eval_shape(init, keys)  # shapes from tracing only: nothing compiles for this
+    init = sharding.seed_parallel(tr.init, n_dev)  # vmap over seeds, sharded over n_dev devices
+    chunk = sharding.seed_parallel(tr.chunk, n_dev)
+    abstract = sharding.abstract(jax.eval_shape(init, keys), n_dev)  # tracing only: nothing compiles
     start_chunk, wall0 = 0, 0.0
     if r.resume is not None:
         have = sorted(res.mngr.all_steps())
@@ -246,13 +252,17 @@ def _run(cfg: Config, res: _Open) -> int:
             return 0
         print(f"resumed {d} at chunk {start_chunk} ({at})", file=sys.stderr)
     else:
-        carry, history = jax.jit(init)(keys), {s: [] for s in seeds}
+        carry, history = init(keys), {s: [] for s in seeds}
     # said once the run is sure to start (a bad resume stays a one-line error)
     rr = ratio["recipe"]
     print(f"updates: {cfg.ddpg.n_batches} of batch {cfg.ddpg.batch_size} per iteration of {e.num_envs} envs x "
           f"{env.episode_length} steps = {ratio['updates_per_1000_env_steps']:g} updates per 1,000 env steps, "
           f"{ratio['samples_per_env_step']:g} sampled transitions per env step (the {e.task} recipe: "
           f"{rr['updates_per_1000_env_steps']:g}, {rr['samples_per_env_step']:g})", file=sys.stderr)
+    if n_dev > 1:
+        devs = jax.local_devices()[:n_dev]
+        print(f"seeds {seeds[0]}-{seeds[-1]} sharded over {n_dev} {devs[0].platform} devices "
+              f"({len(seeds) // n_dev} per device)", file=sys.stderr)
     if total != r.total_env_steps and r.resume is None:
         print(f"training {total:,} env steps per seed: --total_env_steps {r.total_env_steps:,} rounded up to "
               f"whole chunks of {r.eval_every} iterations x {e.num_envs} envs x {env.episode_length} steps "

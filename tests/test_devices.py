@@ -1,0 +1,101 @@
+"""``--devices N``: seeds sharded over local devices (CPU devices forced by XLA_FLAGS in a
+subprocess, since this test session's JAX has one), equal per seed to the one-device run."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from goaljax import sharding, train
+from goaljax.config import ConfigError
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SMALL = ["--task", "point2d", "--algo", "her", "--num_envs", "8", "--eval_every", "2", "--eval_episodes", "16",
+         "--buffer_episodes", "200", "--n_batches", "4", "--hidden", "32", "--num_seeds", "4"]
+
+
+def forced(n: int, code: str, timeout: int = 400) -> subprocess.CompletedProcess:
+    env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={n}"}
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, env=env,
+                          timeout=timeout)
+
+
+def rows(d):
+    return [json.loads(ln) for ln in open(os.path.join(d, "metrics.jsonl"))]
+
+
+@pytest.mark.timeout(60)
+def test_bad_device_requests_are_one_line(capsys, tmp_path):
+    for args, msg in ((["--devices", "4"], "--devices 4: only 1 local cpu device here; on CPU, XLA_FLAGS="),
+                      (["--devices", "two"], "--devices must be a positive integer or all"),
+                      (["--devices", "0"], "--devices must be a positive integer or all")):
+        assert train.main(SMALL + args + ["--logdir", str(tmp_path / "x")]) == 2
+        err = capsys.readouterr().err
+        assert msg in err and len(err.strip().splitlines()) == 1, err
+    assert not os.path.exists(tmp_path / "x")  # nothing written
+
+
+def test_device_count_needs_whole_seeds_per_device(monkeypatch):
+    import jax
+
+    monkeypatch.setattr(jax, "local_devices", lambda: ["d0", "d1", "d2", "d3"])
+    assert sharding.device_count("all", 8) == 4 and sharding.device_count("2", 6) == 2
+    with pytest.raises(ConfigError, match="--devices 4 needs --num_seeds divisible by 4, got 6"):
+        sharding.device_count("4", 6)
+
+
+@pytest.mark.timeout(900)
+def test_sharded_seeds_equal_the_one_device_run_and_resume_on_other_devices(tmp_path, capsys):
+    one, four = str(tmp_path / "one"), str(tmp_path / "four")
+    assert train.main(SMALL + ["--total_env_steps", "2400", "--logdir", one]) == 0
+    capsys.readouterr()
+    p = forced(4, "import sys; from goaljax import train; "
+                  f"sys.exit(train.main({SMALL + ['--devices', '4', '--total_env_steps', '1600', '--logdir', four]!r}))")
+    assert p.returncode == 0 and "sharded over 4 cpu devices (1 per device)" in p.stderr, p.stderr[-2000:]
+    # the run goes on with its seeds on 2 devices (the checkpoint is resharded on restore)
+    p = forced(2, "import sys; from goaljax import train; "
+                  f"sys.exit(train.main(['--resume', {four!r}, '--devices', '2', '--total_env_steps', '2400']))")
+    assert p.returncode == 0 and "(2 per device)" in p.stderr, p.stderr[-2000:]
+    a, b = rows(one), rows(four)
+    assert [(r["seed"], r["env_steps"]) for r in a] == [(r["seed"], r["env_steps"]) for r in b] and len(a) == 12
+    for ra, rb in zip(a, b):  # the same function per seed; XLA's float rounding may differ in the last bits
+        assert ra["success_rate"] == rb["success_rate"]
+        for k in ("critic_loss", "actor_loss", "train_success"):
+            assert rb[k] == pytest.approx(ra[k], rel=1e-5, abs=1e-7), (ra["seed"], ra["chunk"], k)
+    assert len({r["critic_loss"] for r in b}) == 12  # seeds distinct: not one seed copied to every device
+
+
+@pytest.mark.timeout(600)
+def test_native_callbacks_run_per_shard_without_collectives():
+    """Each device's pure_callback gets only its own seeds' simulations, and the compiled
+    chunk moves nothing between devices."""
+    p = forced(2, """
+import collections, jax, numpy as np
+from goaljax import sharding
+from goaljax.algos import build_trainer
+from goaljax.config import Config, DDPGConfig, EnvConfig, RunConfig, validate
+from goaljax.envs import make
+from goaljax.envs.physics import native
+calls = collections.Counter()
+orig = native.NativeBackend._host_step
+def counted(self, rows, *a):
+    calls[np.asarray(rows).shape[:-1]] += 1
+    return orig(self, rows, *a)
+native.NativeBackend._host_step = counted
+cfg = validate(Config(EnvConfig(task="fetch_reach", num_envs=4), DDPGConfig(buffer_episodes=100, n_batches=2, hidden=16),
+                      RunConfig(algo="her", eval_every=1, eval_episodes=4, num_seeds=4)))
+tr = build_trainer(cfg, make("fetch_reach", "native"))
+init, chunk = sharding.seed_parallel(tr.init, 2), sharding.seed_parallel(tr.chunk, 2)
+c = init(sharding.place(jax.numpy.stack([jax.random.PRNGKey(s) for s in range(4)]), 2))
+hlo = chunk.lower(c).compile().as_text()
+print(sum(hlo.count(k) for k in ("all-gather", "all-reduce", "all-to-all", "collective-permute")))
+jax.block_until_ready(chunk(c))
+print(sorted(calls.items()))
+""")
+    assert p.returncode == 0, p.stderr[-2000:]
+    collectives, calls = p.stdout.strip().splitlines()[-2:]
+    assert collectives == "0"
+    # 2 devices x (50 collect + 50 eval steps), each call with its 2 seeds x 4 envs
+    assert calls == "[((2, 4), 200)]"
