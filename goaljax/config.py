@@ -64,8 +64,14 @@ class RunConfig:
     total_env_steps: int = _f(200_000, "training env steps per seed")
     seed: int = _f(0, "first seed; seeds are seed .. seed+num_seeds-1")
     num_seeds: int = _f(1, "seeds run together in ONE program (vmap)")
-    devices: str = _f("1", "local devices the seeds are sharded over: N or all (num_seeds divisible by N); "
-                           "a resume may change it")
+    devices: str = _f("1", "devices the seeds are sharded over: N or all (num_seeds divisible by N); with "
+                           "--num_processes > 1, all (every process's devices); a resume may change it")
+    coordinator: Optional[str] = _f(None, "HOST:PORT of process 0, to run one program over several processes "
+                                          "(jax.distributed); each process gets the same flags and its "
+                                          "--process_id")
+    num_processes: int = _f(1, "processes in a --coordinator run")
+    process_id: int = _f(0, "this process's index in a --coordinator run (0 writes the logs)")
+    coordinator_timeout: float = _f(60.0, "seconds to wait for every process to reach the coordinator")
     eval_every: int = _f(5, "iterations between evaluations (one compiled chunk)")
     eval_episodes: int = _f(100, "deterministic evaluation episodes on fresh goals")
     checkpoint_every: int = _f(1, "chunks between checkpoints")
@@ -277,6 +283,20 @@ def validate(cfg: Config) -> Config:
     if d.noise_eps < 0:
         raise ConfigError(f"--noise_eps must be >= 0, got {d.noise_eps}")
     stop_threshold(r)  # raises on a bad --stop_success
+    if r.num_processes < 1:
+        raise ConfigError(f"--num_processes must be positive, got {r.num_processes}")
+    if (r.coordinator is None) == (r.num_processes > 1):
+        raise ConfigError("--coordinator HOST:PORT and --num_processes P > 1 go together"
+                          + (f" (got --num_processes {r.num_processes} without --coordinator)"
+                             if r.coordinator is None else f" (got --coordinator {r.coordinator} with one process)"))
+    if r.coordinator is not None:
+        host, _, port = r.coordinator.rpartition(":")
+        if not host or not port.isdigit():
+            raise ConfigError(f"--coordinator must be HOST:PORT, got {r.coordinator!r}")
+        if not 0 <= r.process_id < r.num_processes:
+            raise ConfigError(f"--process_id must be in [0, {r.num_processes}), got {r.process_id}")
+        if not r.coordinator_timeout > 0:
+            raise ConfigError(f"--coordinator_timeout must be positive, got {r.coordinator_timeout}")
     if not 0 <= r.max_physics_fault_rate <= 1:
         raise ConfigError(f"--max_physics_fault_rate must be in [0, 1], got {r.max_physics_fault_rate}")
     if r.resume_step is not None and r.resume is None:

@@ -138,12 +138,13 @@ def read_config(d: str) -> dict:
     return read_json(os.path.join(d, CONFIG))
 
 
-def checkpoint_manager(d: str, keep: int | None = None, create: bool = False):
+def checkpoint_manager(d: str, keep: int | None = None, create: bool = False, clean: bool | None = None):
     """The run's orbax CheckpointManager over ``d/checkpoints`` (items "carry" and "host").
-    With ``create`` (the run's own, under its lock) it also removes what a killed save left."""
+    With ``clean`` (default: ``create``; the run's own, under its lock) it also removes what
+    a killed save left."""
     import orbax.checkpoint as ocp
 
-    if create:
+    if create if clean is None else clean:
         remove_partial_checkpoints(d)
     return ocp.CheckpointManager(os.path.abspath(os.path.join(d, CKPT)),
                                  options=ocp.CheckpointManagerOptions(max_to_keep=keep, create=create))
@@ -286,16 +287,21 @@ def restore_checkpoint(mngr, step: int, abstract_carry):
     return r["carry"], r["host"]
 
 
-def restore_newest_readable(mngr, steps, abstract_carry):
-    """Try checkpoints ``steps`` newest first: (step, carry, host, [(step, why) unreadable])."""
+def restore_newest_readable(mngr, steps, abstract_carry, agree=bool):
+    """Try checkpoints ``steps`` newest first: (step, carry, host, [(step, why) unreadable]).
+    ``agree(failed) -> bool``: whether any process failed on that step (several processes
+    read their own shards, and must all move on to the same older one)."""
     bad = []
     for step in sorted(steps, reverse=True):
+        why = None
         try:
             with quiet_orbax():
                 carry, host = restore_checkpoint(mngr, step, abstract_carry)
-            return step, carry, host, bad
         except Exception as ex:  # noqa: BLE001 - any orbax/IO failure: try the next older one
-            bad.append((step, f"{type(ex).__name__}: {(str(ex).splitlines() or [''])[0][:160]}"))
+            why = f"{type(ex).__name__}: {(str(ex).splitlines() or [''])[0][:160]}"
+        if not agree(why is not None):
+            return step, carry, host, bad
+        bad.append((step, why or "unreadable on another process"))
     return None, None, None, bad
 
 
@@ -372,13 +378,17 @@ def restore_policy(d: str, step: int) -> tuple[dict, dict]:
              "g_mean": got["g_norm"]["mean"], "g_std": got["g_norm"]["std"]}, r["host"])
 
 
-def policy_params(carry) -> dict:
+def policy_tree(carry) -> dict:
     """What an expert needs from a DDPG carry, or the GoAL / DDPG+Demo carry around one
-    (one seed's, or seed-batched), as host arrays."""
+    (one seed's, or seed-batched), as they are (device arrays)."""
     base = carry.base if hasattr(carry, "base") else carry  # GoAL wraps the DDPG carry
-    return jax.tree.map(np.asarray, {"actor": base.params.actor, "o_mean": base.o_norm.mean,
-                                     "o_std": base.o_norm.std, "g_mean": base.g_norm.mean,
-                                     "g_std": base.g_norm.std})
+    return {"actor": base.params.actor, "o_mean": base.o_norm.mean, "o_std": base.o_norm.std,
+            "g_mean": base.g_norm.mean, "g_std": base.g_norm.std}
+
+
+def policy_params(carry) -> dict:
+    """``policy_tree`` as host arrays."""
+    return jax.tree.map(np.asarray, policy_tree(carry))
 
 
 # ----- expert directories ---------------------------------------------------------------
@@ -388,6 +398,15 @@ class SaveError(OSError):
     def __init__(self, out: str, cause: BaseException):
         super().__init__(f"{out}: {_root_cause(cause)}")
         self.out, self.cause = out, cause
+
+
+def this_process_only():
+    """orbax options for a save or read that this process does alone (host arrays), with no
+    barrier with the other processes of a multi-process run."""
+    import orbax.checkpoint as ocp
+
+    me = jax.process_index()
+    return ocp.options.MultiprocessingOptions(primary_host=me, active_processes={me})
 
 
 def read_params(path: str) -> dict:
@@ -407,7 +426,7 @@ def save(out: str, params, manifest: dict) -> None:
     shutil.rmtree(tmp, ignore_errors=True)
     try:
         os.makedirs(tmp)
-        with quiet_orbax(), ocp.StandardCheckpointer() as ck:
+        with quiet_orbax(), ocp.StandardCheckpointer(multiprocessing_options=this_process_only()) as ck:
             ck.save(os.path.join(tmp, PARAMS), params)
             ck.wait_until_finished()
         with open(os.path.join(tmp, MANIFEST), "w") as f:
@@ -454,11 +473,11 @@ def _ranks_in(kept: list, success: float, chunk: int, k: int) -> bool:
     return k > 0 and sum(1 for v in kept if v > (success, chunk)) < k
 
 
-def snapshot_if_best(d: str, carry, seeds, success, chunk: int, env_steps: int, wall: float, k: int,
+def snapshot_if_best(d: str, params, seeds, success, chunk: int, env_steps: int, wall: float, k: int,
                      eval_episodes: int, meta: dict) -> None:
-    """``meta`` (expert.policy_meta): the snapshot is a loadable expert (``--expert PATH``)."""
+    """``params``: ``policy_params`` of the seed-batched carry (not the replay buffer);
+    ``meta`` (expert.policy_meta): the snapshot is a loadable expert (``--expert PATH``)."""
     have = snapshots(d)
-    params = policy_params(carry)  # (seeds, ...) leaves; not the replay buffer
     for i, s in enumerate(seeds):
         v = float(success[i])
         if _ranks_in(have.get(s, []), v, chunk, k):

@@ -36,7 +36,8 @@ class RunError(RuntimeError):
 # What a resume may change (when to stop, what to keep); --time_limit is per sitting.
 RESUMABLE = ("total_env_steps", "stop_success", "stop_evals", "keep_best", "keep_checkpoints",
              "max_physics_fault_rate")
-PER_SITTING = ("resume", "time_limit", "resume_step", "devices")
+PER_SITTING = ("resume", "time_limit", "resume_step", "devices", "coordinator", "num_processes", "process_id",
+               "coordinator_timeout")
 
 
 def check_resume_flags(d: str, cfg: Config, saved: Config, given: set) -> None:
@@ -81,17 +82,20 @@ def resolve(argv=None) -> Config:
             raise ConfigError(f"--resume_step {r.resume_step}: no such checkpoint in {os.path.join(d, CKPT)} "
                               f"(have: {', '.join(map(str, have))})")
         check_resume_flags(d, cfg, saved, given)
-        run = dataclasses.replace(saved.run, resume=d, logdir=d, time_limit=r.time_limit,
-                                  resume_step=r.resume_step, devices=r.devices)  # per sitting
+        run = dataclasses.replace(saved.run, resume=d, logdir=d,
+                                  **{k: getattr(r, k) for k in PER_SITTING if k != "resume"})  # per sitting
         for k in RESUMABLE:
             if k in given:
                 run = dataclasses.replace(run, **{k: getattr(r, k)})
         cfg = dataclasses.replace(saved, run=run)
     cfg = validate(cfg)  # every default resolved: config.json records the values the run uses
-    if cfg.run.devices != "1":
+    r = cfg.run
+    if r.coordinator is not None or r.devices != "1":
         from goaljax import sharding
 
-        sharding.device_count(cfg.run.devices, cfg.run.num_seeds)  # ConfigError: more than here, or uneven
+        if r.coordinator is not None:  # before any other JAX call
+            sharding.initialize(r.coordinator, r.num_processes, r.process_id, r.coordinator_timeout)
+        sharding.device_count(r.devices, r.num_seeds)  # ConfigError: more than here, or uneven
     if needs_demonstrator(cfg.run.algo):
         from goaljax import expert
 
@@ -109,6 +113,9 @@ def open_logdir(cfg: Config) -> "rundir.RunLock":
     """Create the log dir and take its lock (``rundir.LogdirLocked`` if another process
     holds it); then, under the lock, refuse a fresh run over an existing one."""
     d = cfg.run.logdir
+    if cfg.run.process_id != 0:  # process 0 of a --coordinator run holds the lock and writes the logs
+        os.makedirs(d, exist_ok=True)
+        return rundir.RunLock(d)  # not acquired: releasing it does nothing
     try:
         os.makedirs(d, exist_ok=True)
         lock = rundir.RunLock(d).acquire()
@@ -196,6 +203,8 @@ def _run(cfg: Config, res: _Open) -> int:
     from goaljax.trainer import PHYSICS_FAULTS
 
     e, r = cfg.env, cfg.run
+    primary = r.process_id == 0  # of a --coordinator run: the one that writes the logs and speaks
+    say = (lambda *a: print(*a, file=sys.stderr, flush=True)) if primary else (lambda *a: None)
     env = make(e.task, e.physics, model=e.model, num_threads=e.num_threads)
     tr = build_trainer(cfg, env)
     goal_algo = needs_demonstrator(r.algo)
@@ -212,7 +221,8 @@ def _run(cfg: Config, res: _Open) -> int:
     meta = {"task": e.task, "physics": env.physics, "model": env.model, "jax": jax.__version__,
             "update_ratio": ratio}
     snap_meta = {**meta, **policy_meta(cfg, env)}
-    res.mngr = rundir.checkpoint_manager(d, keep=r.keep_checkpoints, create=True)
+    res.mngr = rundir.checkpoint_manager(d, keep=r.keep_checkpoints, create=True, clean=primary)
+    sharding.barrier("goaljax-checkpoints-open")
     init = sharding.seed_parallel(tr.init, n_dev)  # vmap over seeds, sharded over n_dev devices
     chunk = sharding.seed_parallel(tr.chunk, n_dev)
     abstract = sharding.abstract(jax.eval_shape(init, keys), n_dev)  # tracing only: nothing compiles
@@ -220,68 +230,72 @@ def _run(cfg: Config, res: _Open) -> int:
     if r.resume is not None:
         have = sorted(res.mngr.all_steps())
         tried = [r.resume_step] if r.resume_step is not None else have
-        step, carry, host, bad = rundir.restore_newest_readable(res.mngr, tried, abstract)
+        step, carry, host, bad = rundir.restore_newest_readable(res.mngr, tried, abstract, sharding.agree)
         if step is None:  # a bad checkpoint fails here, before anything compiles
             why = "; ".join(f"checkpoint {s} is unreadable ({w})" for s, w in bad)
             if r.resume_step is not None and len(have) > 1:
                 why += f"; pick another with --resume_step (have: {', '.join(map(str, have))})"
-            print(f"error: --resume {d}: {why}", file=sys.stderr)
+            say(f"error: --resume {d}: {why}")
             return 2
         for s, why in bad:
-            print(f"warning: --resume {d}: checkpoint {s} is unreadable ({why})", file=sys.stderr)
+            say(f"warning: --resume {d}: checkpoint {s} is unreadable ({why})")
         start_chunk, wall0 = int(host["chunk"]), float(host["wall_s"])
         at = f"{start_chunk * r.eval_every * per_iter:,} env steps/seed"
         if start_chunk >= n_chunks:
-            print(f"{d}: already at {at}; pass a larger --total_env_steps to continue", file=sys.stderr)
+            say(f"{d}: already at {at}; pass a larger --total_env_steps to continue")
             return 0
         newer = [s for s in have if s > step]
         if newer:  # they would be written again: moved aside, not deleted
             res.mngr.close()
-            where = rundir.set_aside(d, newer)
-            res.mngr = rundir.checkpoint_manager(d, keep=r.keep_checkpoints, create=True)
-            print(f"resuming from checkpoint {step}, not {newer[-1]}: the metrics after chunk {step} are "
+            where = rundir.set_aside(d, newer) if primary else None
+            sharding.barrier("goaljax-set-aside")
+            res.mngr = rundir.checkpoint_manager(d, keep=r.keep_checkpoints, create=True, clean=primary)
+            say(f"resuming from checkpoint {step}, not {newer[-1]}: the metrics after chunk {step} are "
                   f"recomputed; checkpoint{'s' if len(newer) > 1 else ''} {', '.join(map(str, newer))} moved to "
-                  f"{where}", file=sys.stderr)
-        rundir.truncate_metrics(os.path.join(d, METRICS), start_chunk)
-        rundir.truncate_metrics(os.path.join(d, QUERIES), start_chunk)
-        rundir.prune_snapshots(d, r.keep_best, after_chunk=start_chunk)
+                  f"{where}")
+        if primary:
+            rundir.truncate_metrics(os.path.join(d, METRICS), start_chunk)
+            rundir.truncate_metrics(os.path.join(d, QUERIES), start_chunk)
+            rundir.prune_snapshots(d, r.keep_best, after_chunk=start_chunk)
+        sharding.barrier("goaljax-resume-files")
         history = rundir.success_history(os.path.join(d, METRICS), seeds)  # for --stop_success
         if thr is not None and held(history, thr, r.stop_evals):
-            print(f"{d}: already met --stop_success {thr} (every seed, last {r.stop_evals} evaluations) at "
-                  f"{at}; pass a higher value or --stop_success off to continue", file=sys.stderr)
+            say(f"{d}: already met --stop_success {thr} (every seed, last {r.stop_evals} evaluations) at "
+                  f"{at}; pass a higher value or --stop_success off to continue")
             return 0
-        print(f"resumed {d} at chunk {start_chunk} ({at})", file=sys.stderr)
+        say(f"resumed {d} at chunk {start_chunk} ({at})")
     else:
         carry, history = init(keys), {s: [] for s in seeds}
     # said once the run is sure to start (a bad resume stays a one-line error)
     rr = ratio["recipe"]
-    print(f"updates: {cfg.ddpg.n_batches} of batch {cfg.ddpg.batch_size} per iteration of {e.num_envs} envs x "
+    say(f"updates: {cfg.ddpg.n_batches} of batch {cfg.ddpg.batch_size} per iteration of {e.num_envs} envs x "
           f"{env.episode_length} steps = {ratio['updates_per_1000_env_steps']:g} updates per 1,000 env steps, "
           f"{ratio['samples_per_env_step']:g} sampled transitions per env step (the {e.task} recipe: "
-          f"{rr['updates_per_1000_env_steps']:g}, {rr['samples_per_env_step']:g})", file=sys.stderr)
+          f"{rr['updates_per_1000_env_steps']:g}, {rr['samples_per_env_step']:g})")
     if n_dev > 1:
-        devs = jax.local_devices()[:n_dev]
-        print(f"seeds {seeds[0]}-{seeds[-1]} sharded over {n_dev} {devs[0].platform} devices "
-              f"({len(seeds) // n_dev} per device)", file=sys.stderr)
+        procs = f" of {jax.process_count()} processes" if sharding.multi_process() else ""
+        say(f"seeds {seeds[0]}-{seeds[-1]} sharded over {n_dev} {jax.devices()[0].platform} devices{procs} "
+            f"({len(seeds) // n_dev} per device)")
     if total != r.total_env_steps and r.resume is None:
-        print(f"training {total:,} env steps per seed: --total_env_steps {r.total_env_steps:,} rounded up to "
+        say(f"training {total:,} env steps per seed: --total_env_steps {r.total_env_steps:,} rounded up to "
               f"whole chunks of {r.eval_every} iterations x {e.num_envs} envs x {env.episode_length} steps "
-              f"({r.eval_every * per_iter:,} env steps per evaluation)", file=sys.stderr)
+              f"({r.eval_every * per_iter:,} env steps per evaluation)")
     base = abstract.base if hasattr(abstract, "base") else abstract  # GoAL / DDPG+Demo wrap the DDPG carry
     msg = disk_space_warning(d, rundir.free_bytes(d), rundir.tree_bytes(abstract), rundir.tree_bytes(base.buffer),
                              r.keep_checkpoints)
     if msg:
-        print(msg, file=sys.stderr)
-    tmp = os.path.join(d, CONFIG + ".tmp")
-    with open(tmp, "w") as f:
-        json.dump({**cfg.to_dict(), "resolved": meta}, f, indent=2)
-    os.replace(tmp, os.path.join(d, CONFIG))
-    try:
-        from tensorboardX import SummaryWriter
+        say(msg)
+    if primary:
+        tmp = os.path.join(d, CONFIG + ".tmp")
+        with open(tmp, "w") as f:
+            json.dump({**cfg.to_dict(), "resolved": meta}, f, indent=2)
+        os.replace(tmp, os.path.join(d, CONFIG))
+        try:
+            from tensorboardX import SummaryWriter
 
-        res.tb = SummaryWriter(os.path.join(d, "tb"))
-    except ImportError:  # pragma: no cover - tensorboardX is a dependency
-        pass
+            res.tb = SummaryWriter(os.path.join(d, "tb"))
+        except ImportError:  # pragma: no cover - tensorboardX is a dependency
+            pass
     progress = Progress(total, len(seeds))
     start_steps = start_chunk * r.eval_every * per_iter
     faults_said = False
@@ -296,17 +310,17 @@ def _run(cfg: Config, res: _Open) -> int:
         try:
             for ci in range(start_chunk, n_chunks):
                 carry, m = chunk(carry)
-                m = jax.tree.map(np.asarray, jax.block_until_ready(m))
+                m = sharding.to_host(m)  # every seed's metrics, on every process
                 wall = wall0 + time.time() - t0
                 losses = np.stack([m["critic_loss"], m["actor_loss"]])
                 if not np.isfinite(losses).all():
-                    print(f"error: non-finite loss in chunk {ci} (iterations {ci * r.eval_every}-"
+                    say(f"error: non-finite loss in chunk {ci} (iterations {ci * r.eval_every}-"
                           f"{(ci + 1) * r.eval_every - 1}); stopping, the last good checkpoint is kept in "
-                          f"{os.path.join(d, CKPT)}", file=sys.stderr)
+                          f"{os.path.join(d, CKPT)}")
                     return 1
                 steps = (ci + 1) * r.eval_every * per_iter
                 faults = m[PHYSICS_FAULTS].sum(-1)  # (seeds,) episodes of this chunk with a physics fault
-                with open(os.path.join(d, METRICS), "a") as f:
+                with open(os.path.join(d, METRICS), "a") if primary else open(os.devnull, "w") as f:
                     for i, s in enumerate(seeds):
                         row = {"seed": s, "env_steps": steps, "success_rate": float(m["eval_success"][i]),
                                "queries_used": int(m["queries_used"][i]) if goal_algo else 0,
@@ -323,57 +337,61 @@ def _run(cfg: Config, res: _Open) -> int:
                             for k, v in row.items():
                                 if k not in ("seed", "env_steps", "chunk", "iteration") and v is not None:
                                     res.tb.add_scalar(f"seed{s}/{k}", v, steps)
-                if r.algo == "goal":
+                if r.algo == "goal" and primary:
                     _write_queries(os.path.join(d, QUERIES), m, seeds, ci, r.eval_every, per_iter)
                 episodes = len(seeds) * r.eval_every * e.num_envs
                 rate = float(faults.sum()) / episodes
                 if rate > r.max_physics_fault_rate:
-                    print(f"{fresh_line()}error: {fault_text(ci + 1, faults, episodes, d)}; above "
+                    say(f"{fresh_line()}error: {fault_text(ci + 1, faults, episodes, d)}; above "
                           f"--max_physics_fault_rate {r.max_physics_fault_rate:g}: stopping rather than training on "
                           f"restarted simulations; the last good checkpoint, {rundir.latest_checkpoint(d)}, is kept "
-                          f"(--resume {d} --max_physics_fault_rate X goes on)", file=sys.stderr)
+                          f"(--resume {d} --max_physics_fault_rate X goes on)")
                     return 1
                 if faults.sum() and not faults_said:  # said once; every chunk's count is in the metrics
                     faults_said = True
-                    print(f"{fresh_line()}warning: {fault_text(ci + 1, faults, episodes, d)}", file=sys.stderr)
+                    say(f"{fresh_line()}warning: {fault_text(ci + 1, faults, episodes, d)}")
                 for i, s in enumerate(seeds):
                     history[s].append(float(m["eval_success"][i]))
                 if r.keep_best:
-                    rundir.snapshot_if_best(d, carry, seeds, m["eval_success"], ci + 1, steps, wall, r.keep_best,
-                                            r.eval_episodes, snap_meta)
+                    pol = sharding.to_host(rundir.policy_tree(carry))  # actor + normalizers only (a gather)
+                    if primary:
+                        rundir.snapshot_if_best(d, pol, seeds, m["eval_success"], ci + 1, steps, wall, r.keep_best,
+                                                r.eval_episodes, snap_meta)
                 stop = thr is not None and held(history, thr, r.stop_evals)
-                out_of_time = r.time_limit is not None and time.time() - t0 >= r.time_limit
-                halt = stop or out_of_time or signals.requested
+                # decided together: a signal or the clock of any one process stops them all at this chunk
+                out_of_time = sharding.agree(r.time_limit is not None and time.time() - t0 >= r.time_limit)
+                signum = sharding.agree_max(signals.signum or 0)
+                halt = stop or out_of_time or signum > 0
                 if (ci + 1) % r.checkpoint_every == 0 or ci + 1 == n_chunks or halt:
                     rundir.save_checkpoint(res.mngr, ci + 1, carry, {"chunk": ci + 1, "wall_s": wall})
-                    rundir.prune_snapshots(d, r.keep_best)
-                progress(steps, start_steps, float(m["eval_success"].mean()), done=ci + 1 == n_chunks or halt)
-                if signals.requested:
-                    name = {2: "SIGINT", 15: "SIGTERM"}.get(signals.signum, str(signals.signum))
-                    print(f"stopped by {name} at {steps:,} env steps/seed; checkpoint {ci + 1} written; "
-                          f"continue with {resume_cmd}", file=sys.stderr)
-                    return exit_code(signals.signum)
+                    if primary:
+                        rundir.prune_snapshots(d, r.keep_best)
+                if primary:
+                    progress(steps, start_steps, float(m["eval_success"].mean()), done=ci + 1 == n_chunks or halt)
+                if signum:
+                    name = {2: "SIGINT", 15: "SIGTERM"}.get(signum, str(signum))
+                    say(f"stopped by {name} at {steps:,} env steps/seed; checkpoint {ci + 1} written; "
+                        f"continue with {resume_cmd}")
+                    return exit_code(signum)
                 if stop:
-                    print(f"stopped at {steps:,} env steps/seed: every seed's success >= {thr} in its last "
-                          f"{r.stop_evals} evaluations (--stop_success); checkpoint {ci + 1} written", file=sys.stderr)
+                    say(f"stopped at {steps:,} env steps/seed: every seed's success >= {thr} in its last "
+                          f"{r.stop_evals} evaluations (--stop_success); checkpoint {ci + 1} written")
                     break
                 if out_of_time and ci + 1 < n_chunks:
-                    print(f"stopped at {steps:,} env steps/seed after {time.time() - t0:,.0f} s (--time_limit "
-                          f"{r.time_limit:g}); checkpoint {ci + 1} written; continue with {resume_cmd}",
-                          file=sys.stderr)
+                    say(f"stopped at {steps:,} env steps/seed after {time.time() - t0:,.0f} s (--time_limit "
+                          f"{r.time_limit:g}); checkpoint {ci + 1} written; continue with {resume_cmd}")
                     break
         except rundir.WriteError as ex:  # disk full, permission, I/O: one line, the last good checkpoint named
-            print(f"{fresh_line()}error: {ex}", file=sys.stderr)
+            say(f"{fresh_line()}error: {ex}")
             return 1
         except rundir.SaveError as ex:
-            print(f"{fresh_line()}error: {rundir.write_failure(f'policy snapshot {ex.out}', ex.cause, d)}",
-                  file=sys.stderr)
+            say(f"{fresh_line()}error: {rundir.write_failure(f'policy snapshot {ex.out}', ex.cause, d)}")
             return 1
         except OSError as ex:  # appending metrics.jsonl / queries.jsonl
-            print(f"{fresh_line()}error: {rundir.write_failure(f'the metrics of {d}', ex, d)}", file=sys.stderr)
+            say(f"{fresh_line()}error: {rundir.write_failure(f'the metrics of {d}', ex, d)}")
             return 1
     res.close()
-    print(summary(d, seeds, time.time() - t0, n_chunks), file=sys.stderr)
+    say(summary(d, seeds, time.time() - t0, n_chunks))
     return 0
 
 

@@ -99,3 +99,52 @@ print(sorted(calls.items()))
     assert collectives == "0"
     # 2 devices x (50 collect + 50 eval steps), each call with its 2 seeds x 4 envs
     assert calls == "[((2, 4), 200)]"
+
+
+@pytest.mark.timeout(60)
+def test_process_flags_and_an_unreachable_coordinator_are_one_line(capsys, tmp_path):
+    for args, msg in ((["--num_processes", "2"], "--coordinator HOST:PORT and --num_processes P > 1 go together"),
+                      (["--coordinator", "127.0.0.1:1"], "go together (got --coordinator 127.0.0.1:1 with one process)"),
+                      (["--coordinator", "nohost", "--num_processes", "2"], "--coordinator must be HOST:PORT"),
+                      (["--coordinator", "h:1", "--num_processes", "2", "--process_id", "2"],
+                       "--process_id must be in [0, 2), got 2")):
+        assert train.main(SMALL + args + ["--logdir", str(tmp_path / "x")]) == 2
+        err = capsys.readouterr().err
+        assert msg in err and len(err.strip().splitlines()) == 1, err
+    # nobody at the coordinator: one line after --coordinator_timeout, not JAX's abort (a stack dump)
+    p = subprocess.run([sys.executable, "-m", "goaljax.train", *SMALL, "--coordinator", "127.0.0.1:1",
+                        "--num_processes", "2", "--process_id", "1", "--coordinator_timeout", "2",
+                        "--logdir", str(tmp_path / "x")], capture_output=True, text=True, cwd=ROOT, timeout=50)
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1, p.stderr[-1500:]
+    assert "process 1 of 2 could not join the coordinator within 2 s" in p.stderr
+    assert not os.path.exists(tmp_path / "x")
+
+
+@pytest.mark.timeout(900)
+def test_two_processes_equal_one_process_with_as_many_devices(tmp_path):
+    """Two processes on 127.0.0.1 with 2 CPU devices each give the metrics of one process with
+    4 devices, exactly (each device runs the same program on the same seed); process 0 alone
+    writes the logs, every process its shards of the checkpoints, which one process resumes."""
+    import socket
+
+    with socket.socket() as s_:
+        s_.bind(("127.0.0.1", 0))
+        port = s_.getsockname()[1]
+    one, two = str(tmp_path / "one"), str(tmp_path / "two")
+    flags = SMALL + ["--devices", "all", "--total_env_steps", "1600"]
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    procs = [subprocess.Popen([sys.executable, "-m", "goaljax.train", *flags, "--coordinator", f"127.0.0.1:{port}",
+                               "--num_processes", "2", "--process_id", str(i), "--logdir", two],
+                              stderr=subprocess.PIPE, text=True, cwd=ROOT, env=env) for i in (0, 1)]
+    errs = [p.communicate(timeout=600)[1] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], errs[0][-1500:] + errs[1][-1500:]
+    assert "sharded over 4 cpu devices of 2 processes (1 per device)" in errs[0] and "run " not in errs[1]
+    # their checkpoint (each process wrote its shards) resumed by one process with 4 devices
+    p = forced(4, "import sys; from goaljax import train; "
+                  f"sys.exit(train.main(['--resume', {two!r}, '--devices', '4', '--total_env_steps', '2400']))")
+    assert p.returncode == 0, p.stderr[-2000:]
+    p = forced(4, "import sys; from goaljax import train; "
+                  f"sys.exit(train.main({flags[:-1] + ['2400', '--logdir', one]!r}))")
+    assert p.returncode == 0, p.stderr[-2000:]
+    strip = lambda rs: [{k: v for k, v in r.items() if k != "wall_s"} for r in rs]
+    assert strip(rows(two)) == strip(rows(one)) and len(rows(two)) == 12
