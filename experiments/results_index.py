@@ -21,7 +21,8 @@ from goaljax.recipes import recipe
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 DOCS = {"hand_reach": "experts.md", "hand_": "experts.md", "fetch_slide": "experts.md",
         "_goal_": "goal.md", "_ddpg_demo": "goal.md", "point2d_goal": "goal.md", "point2d_rule": "goal.md", "_her": "experts.md"}
-SKIP = {"logdir", "resume", "time_limit"}
+SKIP = {"logdir", "resume", "time_limit", "resume_step", "devices", "coordinator", "num_processes", "process_id",
+        "coordinator_timeout"}  # where and how a sitting ran, not what
 
 
 def doc_for(name: str) -> str:
