@@ -33,7 +33,8 @@ class RunError(RuntimeError):
 
 
 # ----- argument handling, all before anything is compiled --------------------------------
-# What a resume may change (when to stop, what to keep); --time_limit is per sitting.
+# What a resume may change (when to stop, what to keep), and what each sitting sets for
+# itself (where and how long it runs), never inherited from the run's config.json.
 RESUMABLE = ("total_env_steps", "stop_success", "stop_evals", "keep_best", "keep_checkpoints",
              "max_physics_fault_rate")
 PER_SITTING = ("resume", "time_limit", "resume_step", "devices", "coordinator", "num_processes", "process_id",

@@ -46,27 +46,6 @@ def test_device_count_needs_whole_seeds_per_device(monkeypatch):
         sharding.device_count("4", 6)
 
 
-@pytest.mark.timeout(900)
-def test_sharded_seeds_equal_the_one_device_run_and_resume_on_other_devices(tmp_path, capsys):
-    one, four = str(tmp_path / "one"), str(tmp_path / "four")
-    assert train.main(SMALL + ["--total_env_steps", "2400", "--logdir", one]) == 0
-    capsys.readouterr()
-    p = forced(4, "import sys; from goaljax import train; "
-                  f"sys.exit(train.main({SMALL + ['--devices', '4', '--total_env_steps', '1600', '--logdir', four]!r}))")
-    assert p.returncode == 0 and "sharded over 4 cpu devices (1 per device)" in p.stderr, p.stderr[-2000:]
-    # the run goes on with its seeds on 2 devices (the checkpoint is resharded on restore)
-    p = forced(2, "import sys; from goaljax import train; "
-                  f"sys.exit(train.main(['--resume', {four!r}, '--devices', '2', '--total_env_steps', '2400']))")
-    assert p.returncode == 0 and "(2 per device)" in p.stderr, p.stderr[-2000:]
-    a, b = rows(one), rows(four)
-    assert [(r["seed"], r["env_steps"]) for r in a] == [(r["seed"], r["env_steps"]) for r in b] and len(a) == 12
-    for ra, rb in zip(a, b):  # the same function per seed; XLA's float rounding may differ in the last bits
-        assert ra["success_rate"] == rb["success_rate"]
-        for k in ("critic_loss", "actor_loss", "train_success"):
-            assert rb[k] == pytest.approx(ra[k], rel=1e-5, abs=1e-7), (ra["seed"], ra["chunk"], k)
-    assert len({r["critic_loss"] for r in b}) == 12  # seeds distinct: not one seed copied to every device
-
-
 @pytest.mark.timeout(600)
 def test_native_callbacks_run_per_shard_without_collectives():
     """Each device's pure_callback gets only its own seeds' simulations, and the compiled
@@ -121,17 +100,23 @@ def test_process_flags_and_an_unreachable_coordinator_are_one_line(capsys, tmp_p
 
 
 @pytest.mark.timeout(900)
-def test_two_processes_equal_one_process_with_as_many_devices(tmp_path):
-    """Two processes on 127.0.0.1 with 2 CPU devices each give the metrics of one process with
-    4 devices, exactly (each device runs the same program on the same seed); process 0 alone
-    writes the logs, every process its shards of the checkpoints, which one process resumes."""
+def test_sharded_and_multi_process_runs_equal_the_one_device_run(tmp_path, capsys):
+    """One process with 4 CPU devices and two processes on 127.0.0.1 with 2 each give the
+    same metrics, exactly (each device runs the same program on the same seed); against one
+    device holding all 4 seeds they agree to float rounding (XLA compiles the per-seed work
+    for another batch). Process 0 alone writes the logs, every process its checkpoint
+    shards, and one process with 2 devices resumes their checkpoint."""
     import socket
 
+    one, four, two = str(tmp_path / "one"), str(tmp_path / "four"), str(tmp_path / "two")
+    assert train.main(SMALL + ["--total_env_steps", "2400", "--logdir", one]) == 0
+    capsys.readouterr()
+    flags = SMALL + ["--devices", "all", "--total_env_steps", "1600"]
+    p = forced(4, f"import sys; from goaljax import train; sys.exit(train.main({flags + ['--logdir', four]!r}))")
+    assert p.returncode == 0 and "sharded over 4 cpu devices (1 per device)" in p.stderr, p.stderr[-2000:]
     with socket.socket() as s_:
         s_.bind(("127.0.0.1", 0))
         port = s_.getsockname()[1]
-    one, two = str(tmp_path / "one"), str(tmp_path / "two")
-    flags = SMALL + ["--devices", "all", "--total_env_steps", "1600"]
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
     procs = [subprocess.Popen([sys.executable, "-m", "goaljax.train", *flags, "--coordinator", f"127.0.0.1:{port}",
                                "--num_processes", "2", "--process_id", str(i), "--logdir", two],
@@ -139,12 +124,16 @@ def test_two_processes_equal_one_process_with_as_many_devices(tmp_path):
     errs = [p.communicate(timeout=600)[1] for p in procs]
     assert [p.returncode for p in procs] == [0, 0], errs[0][-1500:] + errs[1][-1500:]
     assert "sharded over 4 cpu devices of 2 processes (1 per device)" in errs[0] and "run " not in errs[1]
-    # their checkpoint (each process wrote its shards) resumed by one process with 4 devices
-    p = forced(4, "import sys; from goaljax import train; "
-                  f"sys.exit(train.main(['--resume', {two!r}, '--devices', '4', '--total_env_steps', '2400']))")
-    assert p.returncode == 0, p.stderr[-2000:]
-    p = forced(4, "import sys; from goaljax import train; "
-                  f"sys.exit(train.main({flags[:-1] + ['2400', '--logdir', one]!r}))")
-    assert p.returncode == 0, p.stderr[-2000:]
     strip = lambda rs: [{k: v for k, v in r.items() if k != "wall_s"} for r in rs]
-    assert strip(rows(two)) == strip(rows(one)) and len(rows(two)) == 12
+    assert strip(rows(two)) == strip(rows(four)) and len(rows(two)) == 8
+    # their checkpoint (each process wrote its shards), resumed by one process with 2 devices
+    p = forced(2, "import sys; from goaljax import train; "
+                  f"sys.exit(train.main(['--resume', {two!r}, '--devices', '2', '--total_env_steps', '2400']))")
+    assert p.returncode == 0 and "(2 per device)" in p.stderr, p.stderr[-2000:]
+    a, b = rows(one), rows(two)
+    assert [(r["seed"], r["env_steps"]) for r in a] == [(r["seed"], r["env_steps"]) for r in b] and len(a) == 12
+    for ra, rb in zip(a, b):  # the same function per seed; XLA's float rounding may differ in the last bits
+        assert ra["success_rate"] == rb["success_rate"]
+        for k in ("critic_loss", "actor_loss", "train_success"):
+            assert rb[k] == pytest.approx(ra[k], rel=1e-5, abs=1e-7), (ra["seed"], ra["chunk"], k)
+    assert len({r["critic_loss"] for r in b}) == 12  # seeds distinct: not one seed copied to every device

@@ -209,17 +209,23 @@ def test_stop_requests_counts_a_signal_and_restores_the_handlers():
 
 @pytest.mark.timeout(600)
 def test_forced_simulation_resets_are_counted_and_stop_the_run(tmp_path, capsys, monkeypatch):
-    """The first simulation of every physics step is given a huge velocity: MuJoCo warns
-    (bad qvel/qacc) and resets it to qpos0; each collected episode of env 0 is hit."""
+    """The first simulation of every physics step gets a huge applied force on its first
+    dof: its acceleration blows up, MuJoCo warns (bad qacc) and resets it to qpos0; each
+    collected episode of env 0 is hit."""
+    import mujoco
+
     from goaljax.envs.physics import native
     from goaljax.envs.physics.base import bits_to_f64, f64_to_bits
 
     orig = native.NativeBackend._host_step
+    S = mujoco.mjtState
+    before = (S.mjSTATE_TIME, S.mjSTATE_QPOS, S.mjSTATE_QVEL, S.mjSTATE_ACT, S.mjSTATE_WARMSTART, S.mjSTATE_CTRL)
 
     def bad_step(self, row_bits, base_bits, mocap_delta, ctrl):
         rows_ = bits_to_f64(np.asarray(row_bits)).copy()
         flat = rows_.reshape(-1, rows_.shape[-1])
-        flat[0, 1 + self.spec.model.nq] = 1e12  # the first dof's velocity: "huge value" to MuJoCo
+        qfrc = sum(mujoco.mj_stateSize(self.spec.model, int(b)) for b in before)  # where qfrc_applied starts
+        flat[0, qfrc] = 1e12
         return orig(self, f64_to_bits(flat.reshape(rows_.shape)), base_bits, mocap_delta, ctrl)
 
     monkeypatch.setattr(native.NativeBackend, "_host_step", bad_step)
