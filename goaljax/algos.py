@@ -32,7 +32,7 @@ def build_trainer(cfg: Config, env, demonstrator: Optional[Callable] = None):
     """The trainer ``cfg.run.algo`` names; for goal / ddpg_demo, ``demonstrator``
     (``(obs, goal, key) -> action``) defaults to ``demonstrator_for(cfg, env)``."""
     base = make_trainer(cfg, env)
-    cfg = base.cfg  # its defaults resolved (config.resolve_defaults)
+    cfg, env = base.cfg, base.env  # defaults resolved; with --goal_split, the training half's goals
     algo = cfg.run.algo
     if not needs_demonstrator(algo):
         return base

@@ -13,6 +13,7 @@ from typing import Optional
 ALGOS = ("goal", "her", "ddpg", "ddpg_demo")
 CONFIDENCES = ("bayesian", "quantile", "none")
 QUERY_RULES = ("absolute", "recent_quantile")
+GOAL_SPLITS = ("none", "x")
 
 
 def _f(default, help: str, **kw):
@@ -27,6 +28,9 @@ class EnvConfig:
     num_envs: Optional[int] = _f(None, "parallel envs per seed; one episode each per iteration (default: the "
                                        "task's recipe; given alone, --n_batches scales with it)", recipe=True)
     num_threads: int = _f(0, "native backend thread pool size (0: all CPUs)")
+    goal_split: str = _f("none", "x: train only on goals below the median of the goal distribution's first "
+                                 "coordinate and evaluate on those and, as success_unseen, on the other half "
+                                 "(paper Table 5); none: every goal")
 
 
 @dataclass(frozen=True)
@@ -297,6 +301,8 @@ def validate(cfg: Config) -> Config:
             raise ConfigError(f"--process_id must be in [0, {r.num_processes}), got {r.process_id}")
         if not r.coordinator_timeout > 0:
             raise ConfigError(f"--coordinator_timeout must be positive, got {r.coordinator_timeout}")
+    if e.goal_split not in GOAL_SPLITS:
+        raise ConfigError(f"unknown goal_split {e.goal_split!r}; valid: {', '.join(GOAL_SPLITS)}")
     if not 0 <= r.max_physics_fault_rate <= 1:
         raise ConfigError(f"--max_physics_fault_rate must be in [0, 1], got {r.max_physics_fault_rate}")
     if r.resume_step is not None and r.resume is None:

@@ -155,5 +155,5 @@ class AroundDDPG:
         c, m = jax.lax.scan(self.iteration, c, None, self.cfg.run.eval_every)
         b = c.base
         key, k_eval = jax.random.split(b.key)
-        m = {**m, "eval_success": self.base.evaluate(b, k_eval), **extra(c)}
+        m = {**m, **self.base.evaluations(b, k_eval), **extra(c)}
         return c.replace(base=b.replace(key=key)), m

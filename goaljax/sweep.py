@@ -18,7 +18,7 @@ it), ``OUT/results.json`` and ``OUT/curves_<task>.png``.
     confidence = "bayesian"
     [grid]                             # one cell per combination
     lambda2 = [0.001, 0.003, 0.006]
-    [metric]
+    [metric]                           # column = "success_unseen": the held-out goals (goal_split)
     kind = "final_success"             # | "steps_to" (first eval >= threshold)
     threshold = 0.8                    #   | "convergence" (first eval from which every later
                                        #     one is >= threshold x the final success)
@@ -47,6 +47,7 @@ from goaljax.config import ConfigError
 
 KEYS = {"name", "task", "tasks", "algo", "seeds", "seed", "total_env_steps", "flags", "grid", "metric", "paper"}
 METRICS = ("final_success", "steps_to", "convergence")
+COLUMNS = ("success_rate", "success_unseen")  # which evaluation: the training goals', or the held-out half's
 RESERVED = {"task", "algo", "num_seeds", "seed", "total_env_steps", "logdir", "resume"}  # the spec sets these
 DONE = "sweep_done.json"
 
@@ -118,6 +119,7 @@ class Spec:
     metric: str
     threshold: float
     paper: dict
+    column: str = "success_rate"
 
     def cells(self) -> list[Cell]:
         names = list(self.grid)
@@ -170,13 +172,18 @@ def load_spec(path: str) -> Spec:
     kind = metric.get("kind", "final_success")
     if kind not in METRICS:
         raise SpecError(f"metric.kind {kind!r}: valid are {', '.join(METRICS)}")
+    column = metric.get("column", "success_rate")
+    if column not in COLUMNS:
+        raise SpecError(f"metric.column {column!r}: valid are {', '.join(COLUMNS)}")
+    if column == "success_unseen" and {**flags, **{k: None for k in grid}}.get("goal_split") != "x":
+        raise SpecError("metric.column success_unseen needs goal_split = \"x\" in [flags]")
     thr = metric.get("threshold", 0.8 if kind == "steps_to" else 0.95)
     if not isinstance(thr, (int, float)) or not 0 < thr <= 1:
         raise SpecError(f"metric.threshold must be in (0, 1], got {thr!r}")
     spec = Spec(name=raw.get("name", os.path.splitext(os.path.basename(path))[0]), tasks=tuple(tasks),
                 algo=raw.get("algo"), seeds=raw["seeds"], seed=raw.get("seed", 0),
                 total_env_steps=raw["total_env_steps"], flags=flags, grid=grid, metric=kind, threshold=float(thr),
-                paper=raw.get("paper", {}))
+                paper=raw.get("paper", {}), column=column)
     keys = {c.key for c in spec.cells()}
     for k in spec.paper:
         if k not in keys:
@@ -198,10 +205,12 @@ def seed_value(rows, kind: str, thr: float):
     return next((rows[i][0] for i in range(len(rows)) if later_min[i] >= thr * final - 1e-6), None)
 
 
-def cell_result(d: str, kind: str, thr: float) -> dict:
-    from goaljax import plot
-
-    per_seed = {s: [(st, y) for st, y, _ in rows] for s, rows in plot.load_records(d).items()}
+def cell_result(d: str, kind: str, thr: float, column: str = "success_rate") -> dict:
+    per_seed: dict = {}
+    for ln in rundir.read_lines(os.path.join(d, "metrics.jsonl")):
+        r = json.loads(ln)
+        per_seed.setdefault(r["seed"], {})[r["env_steps"]] = r[column]
+    per_seed = {s: sorted(v.items()) for s, v in sorted(per_seed.items())}
     vals = {s: seed_value(r, kind, thr) for s, r in per_seed.items()}
     got = [v for v in vals.values() if v is not None]
     mean = sum(got) / len(got) if got else None
@@ -222,7 +231,8 @@ def table(spec: Spec, results: dict) -> str:
             "convergence": f"convergence point (env steps; ≥ {spec.threshold:g} × final from there on)"}[spec.metric]
     lines = [f"# {spec.name}", "",
              f"{spec.algo or 'goal'}, {spec.seeds} seeds (from {spec.seed}), {spec.total_env_steps:,} env steps per "
-             f"seed; {what}, mean ± SD over seeds (`python -m goaljax.sweep`).", "",
+             f"seed; {what}{' on the held-out goals (success_unseen)' if spec.column == 'success_unseen' else ''}, "
+             "mean ± SD over seeds (`python -m goaljax.sweep`).", "",
              f"| task | cell | {what} | per seed | paper |", "|---|---|---|---|---|"]
     for c in spec.cells():
         r = results.get(c.key)
@@ -299,7 +309,7 @@ def main(argv=None) -> int:
     results = {}
     for c, d, _, _ in steps:
         if os.path.isfile(os.path.join(d, DONE)):
-            results[c.key] = cell_result(d, spec.metric, spec.threshold)
+            results[c.key] = cell_result(d, spec.metric, spec.threshold, spec.column)
     os.makedirs(out, exist_ok=True)
     with open(os.path.join(out, "table.md"), "w") as f:
         f.write(table(spec, results))

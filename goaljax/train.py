@@ -331,6 +331,8 @@ def _run(cfg: Config, res: _Open) -> int:
                                "critic_loss": float(m["critic_loss"][i].mean()),
                                "actor_loss": float(m["actor_loss"][i].mean()),
                                PHYSICS_FAULTS: int(faults[i])}
+                        if "eval_success_unseen" in m:  # --goal_split: the held-out half's goals
+                            row["success_unseen"] = float(m["eval_success_unseen"][i])
                         if goal_algo:
                             row.update(goal_metrics(m, i))
                         f.write(json.dumps(row) + "\n")

@@ -69,10 +69,11 @@ class Carry:
 @dataclasses.dataclass(frozen=True)
 class Trainer:
     cfg: Config
-    env: Any
+    env: Any  # with --goal_split x: the env whose goals are the training half (envs.split)
     nets: ddpg.Nets
     gamma: float
     future_p: float
+    unseen_env: Any = None  # --goal_split x: the other half, evaluated as success_unseen
 
     # ----- setup -------------------------------------------------------------------
     def init(self, key: jax.Array) -> Carry:
@@ -113,10 +114,11 @@ class Trainer:
         eps, s_T = self.rollout_states(c, key, n, policy)
         return eps, s_T.success
 
-    def rollout_states(self, c: Carry, key, n: int, policy):
-        """As ``rollout``, returning the final env states (success, init_physics) instead."""
+    def rollout_states(self, c: Carry, key, n: int, policy, env=None):
+        """As ``rollout``, returning the final env states (success, init_physics) instead;
+        ``env``: whose resets start the episodes (default the trainer's)."""
         k_reset, k_steps = jax.random.split(key)
-        s = jax.vmap(self.env.reset)(jax.random.split(k_reset, n))
+        s = jax.vmap((env or self.env).reset)(jax.random.split(k_reset, n))
         return self.rollout_from(s, k_steps, policy)
 
     def rollout_from(self, s, key, policy):
@@ -207,14 +209,22 @@ class Trainer:
         c = c.replace(key=key, iteration=c.iteration + 1)
         return c, {**collect_metrics(s_T), **losses}
 
-    def evaluate(self, c: Carry, key):
-        _, success = self.rollout(c, key, self.cfg.run.eval_episodes, lambda o, g, k: self.act(c, o, g))
-        return success.mean()
+    def evaluate(self, c: Carry, key, env=None):
+        _, s_T = self.rollout_states(c, key, self.cfg.run.eval_episodes, lambda o, g, k: self.act(c, o, g), env)
+        return s_T.success.mean()
+
+    def evaluations(self, c: Carry, key) -> dict:
+        """The deterministic evaluation on fresh goals; with a goal split also on the
+        other half's goals (``eval_success_unseen``: no demonstrations were asked there)."""
+        out = {"eval_success": self.evaluate(c, key)}
+        if self.unseen_env is not None:
+            out["eval_success_unseen"] = self.evaluate(c, jax.random.fold_in(key, 1), self.unseen_env)
+        return out
 
     def chunk(self, c: Carry):
         c, m = jax.lax.scan(self.iteration, c, None, self.cfg.run.eval_every)
         key, k_eval = jax.random.split(c.key)
-        m = {**m, "eval_success": self.evaluate(c, k_eval)}
+        m = {**m, **self.evaluations(c, k_eval)}
         return c.replace(key=key), m
 
 
@@ -229,4 +239,9 @@ def make_trainer(cfg: Config, env) -> Trainer:
     # --lr_decay_steps counts env steps per seed; each iteration (num_envs episodes) makes n_batches updates
     decay = math.ceil(d.lr_decay_steps / (cfg.env.num_envs * env.episode_length)) * d.n_batches
     nets = ddpg.make_nets(env.action_size, d.hidden, d.layers, d.actor_lr, d.critic_lr, decay, d.lr_final)
-    return Trainer(cfg, env, nets, gamma, future_p)
+    unseen = None
+    if cfg.env.goal_split != "none":  # train on one half of the goals; evaluate on both
+        from goaljax.envs.split import split_pair
+
+        env, unseen, _ = split_pair(env)
+    return Trainer(cfg, env, nets, gamma, future_p, unseen)

@@ -158,3 +158,28 @@ def test_assets_from_a_copy(tmp_path, monkeypatch):
         monkeypatch.delenv(assets.ASSET_ENV)
         assets.asset_dir.cache_clear()
     assert assets.asset_dir() == orig
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("task", ["point2d", "fetch_reach", "fetch_push"])
+def test_goal_split_halves_never_overlap(task, native_envs):
+    """Sampled check: every train-half goal lies below the median of the task's goals along
+    x, every test-half goal at or above it, each half spans its side."""
+    import jax
+    import numpy as np
+
+    from goaljax.envs import make
+    from goaljax.envs.split import split_pair
+
+    env = make(task, "auto") if task == "point2d" else native_envs(task)
+    train_env, test_env, c = split_pair(env)
+    keys = jax.random.split(jax.random.PRNGKey(3), 512)
+    xs = {side: np.asarray(jax.jit(jax.vmap(e.reset))(keys).desired_goal)[:, 0]
+          for side, e in (("train", train_env), ("test", test_env))}
+    assert xs["train"].max() < c <= xs["test"].min()
+    full = np.asarray(jax.jit(jax.vmap(env.reset))(keys).desired_goal)[:, 0]
+    assert 0.35 < (full < c).mean() < 0.65  # the median: about half the task's goals on each side
+    for side, lo, hi in (("train", full.min(), c), ("test", c, full.max())):
+        span = (xs[side].max() - xs[side].min()) / (hi - lo)
+        assert span > 0.9, (side, span)  # the half's whole range, not a corner of it
+    assert train_env.episode_length == env.episode_length and train_env.name == env.name

@@ -82,3 +82,12 @@ def test_metrics_of_a_seed_by_hand():
     # final = mean of the last 3 = 0.9167; 0.95 x that = 0.8708: from 400 on every eval is above it
     assert sweep.seed_value(rows, "convergence", 0.95) == 400
     assert sweep.seed_value(rows, "steps_to", 0.99) is None
+
+
+def test_unseen_column_needs_the_goal_split(tmp_path, capsys):
+    spec = write(tmp_path, BASE + "[metric]\ncolumn = \"success_unseen\"\n")
+    assert sweep.main([spec, "--out", str(tmp_path / "o"), "--dry_run"]) == 2
+    assert "needs goal_split = \"x\"" in capsys.readouterr().err
+    ok = write(tmp_path, BASE.replace("[flags]", "[flags]\ngoal_split = \"x\"") + "[metric]\ncolumn = \"success_unseen\"\n",
+               "ok.toml")
+    assert sweep.main([ok, "--out", str(tmp_path / "o"), "--dry_run"]) == 0

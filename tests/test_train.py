@@ -301,3 +301,13 @@ def test_nan_loss_stops_and_keeps_last_checkpoint(tmp_path, capsys, monkeypatch)
     assert code == 1 and "non-finite loss" in err and "last good checkpoint is kept" in err
     assert sorted(os.listdir(os.path.join(d, "checkpoints"))) == ["1"]
     assert len(open(os.path.join(d, "metrics.jsonl")).readlines()) == 1
+
+
+@pytest.mark.timeout(600)
+def test_goal_split_reports_the_held_out_half(tmp_path, capsys):
+    d = str(tmp_path / "split")
+    assert run_cli(SMALL + ["--total_env_steps", "800", "--goal_split", "x", "--logdir", d], capsys)[0] == 0
+    row = json.loads(open(os.path.join(d, "metrics.jsonl")).readline())
+    assert 0.0 <= row["success_unseen"] <= 1.0 and 0.0 <= row["success_rate"] <= 1.0
+    code, err = run_cli(SMALL + ["--goal_split", "y", "--logdir", str(tmp_path / "bad")], capsys)
+    assert code == 2 and "unknown goal_split 'y'; valid: none, x" in err
