@@ -409,6 +409,9 @@ def main(argv=None) -> int:
     except ExpertError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except rundir.SaveError as e:  # disk full, permission: the expert folder is left as it was
+        print(f"error: the expert could not be written to {e}; {e.out} is unchanged", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":
