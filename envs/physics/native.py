@@ -256,9 +256,12 @@ class _Sim:
         self.xpos, self.xquat = b.bind("xpos"), b.bind("xquat")
 
     def run(self, fn) -> np.ndarray:
-        """Run batch calls; never raise (raising inside a pure_callback is undefined)."""
+        """Run batch calls; never raise (raising inside a pure_callback is undefined).
+        Per simulation, False where MuJoCo raised (e.g. its arena full of contacts or
+        constraints: an error since MuJoCo 3, not a warning); all False if it cannot say."""
         try:
             fn()
         except Exception:  # noqa: BLE001 - mujoco.batch.SimulationError and friends
-            return np.zeros(self.n, bool)
+            ok = np.asarray(self.batch.status) == 0
+            return ok if not ok.all() else np.zeros(self.n, bool)
         return np.asarray(self.batch.status) == 0
