@@ -278,6 +278,7 @@ def main(argv=None) -> int:
     p.add_argument("spec", help="the sweep's TOML file")
     p.add_argument("--out", default=None, help="the sweep's folder (default sweeps/<name>)")
     p.add_argument("--dry_run", action="store_true", help="check the spec and list what would run")
+    p.add_argument("--table_only", action="store_true", help="run nothing: tabulate the cells finished so far")
     a = p.parse_args(argv)
     try:
         spec = load_spec(a.spec)
@@ -296,7 +297,7 @@ def main(argv=None) -> int:
     from goaljax import train
 
     failed = []
-    for i, (c, d, av, action) in enumerate(todo):
+    for i, (c, d, av, action) in enumerate([] if a.table_only else todo):
         print(f"[{i + 1}/{len(todo)}] {c.key} ({action})", file=sys.stderr, flush=True)
         code = train.main(av)
         if code != 0:
