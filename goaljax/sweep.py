@@ -249,7 +249,7 @@ def table(spec: Spec, results: dict) -> str:
 
 # ----- running ----------------------------------------------------------------------------
 def plan(spec: Spec, out: str) -> list[tuple[Cell, str, list, str]]:
-    """(cell, its run dir, the train argv, what to do: run | resume | done) for every cell,
+    """(cell, its run dir, the train argv, what to do: run | resume | restart | done) for every cell,
     every argv checked as ``goaljax.train`` would check it (one line, nothing compiled)."""
     from goaljax import train
 
@@ -261,7 +261,10 @@ def plan(spec: Spec, out: str) -> list[tuple[Cell, str, list, str]]:
         if os.path.isfile(done) and rundir.read_json(done).get("argv") == argv:
             steps.append((c, d, argv, "done"))
             continue
-        action = "resume" if os.path.isfile(os.path.join(d, "config.json")) else "run"
+        if rundir.latest_checkpoint(d) is not None and os.path.isfile(os.path.join(d, "config.json")):
+            action = "resume"
+        else:  # nothing resumable there: a cell cut short before its first checkpoint starts over
+            action = "restart" if os.path.isdir(d) and os.listdir(d) else "run"
         check = (["--resume", d] + [a for a in argv if a != "--logdir" and a != d]) if action == "resume" else argv
         try:
             train.resolve(check)
@@ -299,6 +302,11 @@ def main(argv=None) -> int:
     failed = []
     for i, (c, d, av, action) in enumerate([] if a.table_only else todo):
         print(f"[{i + 1}/{len(todo)}] {c.key} ({action})", file=sys.stderr, flush=True)
+        if action == "restart":  # kept beside it, not deleted
+            k = 1
+            while os.path.exists(f"{d}.unfinished-{k}"):
+                k += 1
+            os.replace(d, f"{d}.unfinished-{k}")
         code = train.main(av)
         if code != 0:
             failed.append((c, code))

@@ -91,3 +91,15 @@ def test_unseen_column_needs_the_goal_split(tmp_path, capsys):
     ok = write(tmp_path, BASE.replace("[flags]", "[flags]\ngoal_split = \"x\"") + "[metric]\ncolumn = \"success_unseen\"\n",
                "ok.toml")
     assert sweep.main([ok, "--out", str(tmp_path / "o"), "--dry_run"]) == 0
+
+
+def test_a_cell_cut_short_before_its_first_checkpoint_starts_over(tmp_path, capsys):
+    spec = write(tmp_path, BASE)
+    out = tmp_path / "out"
+    d = out / "cells" / "point2d"
+    d.mkdir(parents=True)
+    (d / "config.json").write_text("{}")  # what a run killed while compiling leaves
+    (d / "metrics.jsonl").write_text("")
+    assert sweep.main([spec, "--out", str(out), "--dry_run"]) == 0
+    assert "restart point2d: base" in capsys.readouterr().out
+    assert sorted(os.listdir(d)) == ["config.json", "metrics.jsonl"]  # a dry run moves nothing
