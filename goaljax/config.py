@@ -114,7 +114,7 @@ class GoalConfig:
                                      "recent_quantile (C >= the --query_quantile quantile of the last "
                                      "--query_window scores: the same meaning on every task and stage)")
     query_quantile: float = _f(0.8, "recent_quantile: query episodes whose C is at or above this quantile of "
-                                    "recent scores (0.8: the most uncertain 20 %)")
+                                    "recent scores (0.8: the most uncertain fifth)")
     query_window: int = _f(256, "recent_quantile: scores of failed episodes remembered (a ring)")
     query_candidates: int = _f(2, "failed episodes scored per iteration (picked at random; 0: all of them)")
     max_queries_per_iter: int = _f(1, "queries per iteration at most (highest C first)")
