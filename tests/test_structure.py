@@ -283,3 +283,11 @@ def test_checkpoint_with_more_fields_restores_the_trainers_part(tmp_path):
     mngr.close()
     assert isinstance(new, New) and host == {"chunk": 1, "wall_s": 2.0}
     np.testing.assert_array_equal(np.asarray(new.base["w"]), np.arange(6.0).reshape(2, 3))
+
+
+def test_help_renders():
+    """--help formats every field's help string (argparse %-expands them: a bare % breaks it)."""
+    from goaljax.cli import build_parser
+
+    text = build_parser().format_help()
+    assert "--query_quantile" in text and "--goal_split" in text
