@@ -12,17 +12,21 @@ from goaljax.recipes import table
 SECTIONS = (("env", EnvConfig), ("ddpg", DDPGConfig), ("run", RunConfig), ("goal", GoalConfig))
 
 
+def field_kind(cls, f) -> type:
+    """The value type of config field ``f`` of ``cls`` (int, float, str or bool; Optional unwrapped)."""
+    t = typing.get_type_hints(cls)[f.name]
+    base = [a for a in typing.get_args(t) if a is not type(None)]
+    return base[0] if base else t
+
+
 def build_parser(prog: str = "python -m goaljax.train") -> argparse.ArgumentParser:
     # no abbreviations: which flags were given (parse) must be read off argv exactly
     p = argparse.ArgumentParser(prog=prog, formatter_class=argparse.ArgumentDefaultsHelpFormatter, allow_abbrev=False,
                                 description="Train GoAL, DDPG+HER, DDPG or DDPG+Demo on a goaljax task.")
     for section, cls in SECTIONS:
         g = p.add_argument_group(section)
-        hints = typing.get_type_hints(cls)
         for f in dataclasses.fields(cls):
-            t = hints[f.name]
-            base = [a for a in typing.get_args(t) if a is not type(None)]
-            kind = base[0] if base else t
+            kind = field_kind(cls, f)
             help_ = f.metadata["help"]
             if f.metadata.get("recipe"):  # the per-task values, from the one recipe table
                 help_ += f"; recipes: {table(f.name)}"

@@ -118,9 +118,7 @@ def load(task: str, path: str | None = None, env=None) -> Expert:
         for k in POLICY_KEYS:
             params[k]
     except Exception as e:  # noqa: BLE001 - any orbax/IO failure is one line
-        msg = (str(e).splitlines() or [""])[0][:160]
-        raise ExpertError(f"{task}: expert checkpoint {params_dir} is unreadable or corrupt "
-                          f"({type(e).__name__}: {msg})")
+        raise ExpertError(f"{task}: expert checkpoint {params_dir} is unreadable or corrupt ({rundir.error_line(e)})")
     if params["o_mean"].shape != (sizes[0],) or params["g_mean"].shape != (sizes[1],):
         raise ExpertError(f"{task}: expert checkpoint {params_dir} does not match its manifest's sizes")
     return Expert(task, params, int(arch["hidden"]), int(arch["layers"]), sizes[2],

@@ -30,8 +30,9 @@ def load(d: str):
     return sorted(by_step.items())
 
 
-def load_records(d: str):
-    """{seed: [(env_steps, success_rate, queries_used or None), ...]} sorted by steps."""
+def load_records(d: str, column: str = "success_rate"):
+    """{seed: [(env_steps, success, queries_used or None), ...]} sorted by steps; success is
+    ``column`` (success_rate, or success_unseen of a --goal_split run)."""
     path = os.path.join(d, "metrics.jsonl")
     if not os.path.isfile(path):
         raise FileNotFoundError(f"{d}: no metrics.jsonl (not a goaljax run directory)")
@@ -39,7 +40,7 @@ def load_records(d: str):
     for line in open(path):
         if line.strip():
             r = json.loads(line)
-            out[r["seed"]][r["env_steps"]] = (r["success_rate"], r.get("queries_used"))
+            out[r["seed"]][r["env_steps"]] = (r[column], r.get("queries_used"))
     return {k: [(s, *v[s]) for s in sorted(v)] for k, v in sorted(out.items())}
 
 

@@ -168,12 +168,22 @@ class CheckpointWriteError(WriteError):
     pass
 
 
+def error_line(ex: BaseException, limit: int = 160) -> str:
+    """``Type: first line of the message`` (orbax, tensorstore and XLA errors run to pages)."""
+    return f"{type(ex).__name__}: {(str(ex).strip().splitlines() or [''])[0][:limit]}"
+
+
+def last_good(d: str) -> str:
+    """Where run ``d`` can go on from after a failure, in words."""
+    good = latest_checkpoint(d)
+    return (f"the last good checkpoint is {good}: continue with python -m goaljax.train --resume {d}"
+            if good is not None else "no checkpoint of this run was written")
+
+
 def write_failure(what: str, ex: BaseException, d: str) -> WriteError:
     """The one-line error for a failed write of ``what`` in run ``d``."""
-    good = latest_checkpoint(d)
-    last = (f"the last good checkpoint is {good}: continue with python -m goaljax.train --resume {d}"
-            if good is not None else "no checkpoint of this run was written")
-    return WriteError(f"{what} could not be written: {_root_cause(ex)} ({mib(free_bytes(d))} free); {last}")
+    return WriteError(f"{what} could not be written: {_root_cause(ex)} ({mib(free_bytes(d))} free); "
+                      f"{last_good(d)}")
 
 
 @contextmanager
@@ -222,7 +232,7 @@ def _root_cause(ex: BaseException) -> str:
                         (errno.EDQUOT, "Disk quota exceeded"), (errno.EROFS, "Read-only file system")):
         if words in msg or f"os_error_code='{code}'" in msg:
             return os.strerror(code).lower()
-    return f"{type(ex).__name__}: {(msg.splitlines() or [''])[0][:160]}"
+    return error_line(ex)
 
 
 def mib(n: float) -> str:
@@ -253,15 +263,13 @@ def save_checkpoint(mngr, step: int, carry, host: dict) -> None:
     except Exception as ex:  # noqa: BLE001 - orbax wraps OS errors in ValueError/RuntimeError
         remove_partial_checkpoints(d)
         shutil.rmtree(os.path.join(d, CKPT, str(step)), ignore_errors=True)
-        good = [s for s in (latest_checkpoint(d),) if s is not None and s != step]
-        size = (f"the last good one takes {mib(dir_bytes(os.path.join(d, CKPT, str(good[0]))))} on disk, "
-                if good else "")
-        last = (f"the last good checkpoint is {good[0]}: continue with python -m goaljax.train --resume {d}"
-                if good else "no checkpoint of this run was written")
+        good = latest_checkpoint(d)  # the failed step's folder is gone: an older one, or none
+        size = (f"the last good one takes {mib(dir_bytes(os.path.join(d, CKPT, str(good))))} on disk, "
+                if good is not None else "")
         raise CheckpointWriteError(
             f"checkpoint {step} could not be written to {os.path.join(d, CKPT)}: {_root_cause(ex)} "
             f"({size}up to {mib(tree_bytes(carry))} as the replay buffer fills; {mib(free_bytes(d))} free); "
-            f"the partial folder was removed; {last}") from None
+            f"the partial folder was removed; {last_good(d)}") from None
 
 
 def tree_bytes(tree) -> int:
@@ -298,7 +306,7 @@ def restore_newest_readable(mngr, steps, abstract_carry, agree=bool):
             with quiet_orbax():
                 carry, host = restore_checkpoint(mngr, step, abstract_carry)
         except Exception as ex:  # noqa: BLE001 - any orbax/IO failure: try the next older one
-            why = f"{type(ex).__name__}: {(str(ex).splitlines() or [''])[0][:160]}"
+            why = error_line(ex)
         if not agree(why is not None):
             return step, carry, host, bad
         bad.append((step, why or "unreadable on another process"))
@@ -378,10 +386,15 @@ def restore_policy(d: str, step: int) -> tuple[dict, dict]:
              "g_mean": got["g_norm"]["mean"], "g_std": got["g_norm"]["std"]}, r["host"])
 
 
+def ddpg_part(carry):
+    """The DDPG carry itself, or the one a GoAL / DDPG+Demo carry wraps as ``base``."""
+    return carry.base if hasattr(carry, "base") else carry
+
+
 def policy_tree(carry) -> dict:
     """What an expert needs from a DDPG carry, or the GoAL / DDPG+Demo carry around one
     (one seed's, or seed-batched), as they are (device arrays)."""
-    base = carry.base if hasattr(carry, "base") else carry  # GoAL wraps the DDPG carry
+    base = ddpg_part(carry)
     return {"actor": base.params.actor, "o_mean": base.o_norm.mean, "o_std": base.o_norm.std,
             "g_mean": base.g_norm.mean, "g_std": base.g_norm.std}
 

@@ -30,6 +30,7 @@ import numpy as np
 from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
 
+from goaljax import rundir
 from goaljax.config import ConfigError
 from goaljax.trainer import SEED_AXIS
 
@@ -60,9 +61,8 @@ def initialize(coordinator: str, num_processes: int, process_id: int, timeout: f
         jax.distributed.initialize(coordinator, num_processes=num_processes, process_id=process_id,
                                    initialization_timeout=int(timeout) + 30)
     except Exception as e:  # noqa: BLE001 - XlaRuntimeError / RuntimeError with a long gRPC text
-        first = (str(e).strip().splitlines() or [""])[0][:160]
         raise ConfigError(f"--coordinator {coordinator}: process {process_id} of {num_processes} could not join "
-                          f"({type(e).__name__}: {first})") from None
+                          f"({rundir.error_line(e)})") from None
     finally:
         watchdog.cancel()
 

@@ -42,7 +42,7 @@ import tomllib
 import typing
 
 from goaljax import rundir
-from goaljax.cli import SECTIONS
+from goaljax.cli import SECTIONS, field_kind
 from goaljax.config import ConfigError
 
 KEYS = {"name", "task", "tasks", "algo", "seeds", "seed", "total_env_steps", "flags", "grid", "metric", "paper"}
@@ -57,15 +57,8 @@ class SpecError(ValueError):
 
 
 def flag_types() -> dict:
-    """flag name -> its value type (int, float, str, bool)."""
-    out = {}
-    for _, cls in SECTIONS:
-        hints = typing.get_type_hints(cls)
-        for f in dataclasses.fields(cls):
-            t = hints[f.name]
-            base = [a for a in typing.get_args(t) if a is not type(None)]
-            out[f.name] = base[0] if base else t
-    return out
+    """flag name -> its value type (int, float, str, bool), as the train CLI parses it."""
+    return {f.name: field_kind(cls, f) for _, cls in SECTIONS for f in dataclasses.fields(cls)}
 
 
 def flag_args(name: str, value, types: dict) -> list[str]:
@@ -206,11 +199,9 @@ def seed_value(rows, kind: str, thr: float):
 
 
 def cell_result(d: str, kind: str, thr: float, column: str = "success_rate") -> dict:
-    per_seed: dict = {}
-    for ln in rundir.read_lines(os.path.join(d, "metrics.jsonl")):
-        r = json.loads(ln)
-        per_seed.setdefault(r["seed"], {})[r["env_steps"]] = r[column]
-    per_seed = {s: sorted(v.items()) for s, v in sorted(per_seed.items())}
+    from goaljax import plot
+
+    per_seed = {s: [(st, y) for st, y, _ in rows] for s, rows in plot.load_records(d, column).items()}
     vals = {s: seed_value(r, kind, thr) for s, r in per_seed.items()}
     got = [v for v in vals.values() if v is not None]
     mean = sum(got) / len(got) if got else None

@@ -19,6 +19,7 @@ import dataclasses
 import json
 import math
 import os
+import signal
 import sys
 import time
 
@@ -281,9 +282,8 @@ def _run(cfg: Config, res: _Open) -> int:
         say(f"training {total:,} env steps per seed: --total_env_steps {r.total_env_steps:,} rounded up to "
               f"whole chunks of {r.eval_every} iterations x {e.num_envs} envs x {env.episode_length} steps "
               f"({r.eval_every * per_iter:,} env steps per evaluation)")
-    base = abstract.base if hasattr(abstract, "base") else abstract  # GoAL / DDPG+Demo wrap the DDPG carry
-    msg = disk_space_warning(d, rundir.free_bytes(d), rundir.tree_bytes(abstract), rundir.tree_bytes(base.buffer),
-                             r.keep_checkpoints)
+    msg = disk_space_warning(d, rundir.free_bytes(d), rundir.tree_bytes(abstract),
+                             rundir.tree_bytes(rundir.ddpg_part(abstract).buffer), r.keep_checkpoints)
     if msg:
         say(msg)
     if primary:
@@ -372,9 +372,8 @@ def _run(cfg: Config, res: _Open) -> int:
                 if primary:
                     progress(steps, start_steps, float(m["eval_success"].mean()), done=ci + 1 == n_chunks or halt)
                 if signum:
-                    name = {2: "SIGINT", 15: "SIGTERM"}.get(signum, str(signum))
-                    say(f"stopped by {name} at {steps:,} env steps/seed; checkpoint {ci + 1} written; "
-                        f"continue with {resume_cmd}")
+                    say(f"stopped by {signal.Signals(signum).name} at {steps:,} env steps/seed; checkpoint "
+                        f"{ci + 1} written; continue with {resume_cmd}")
                     return exit_code(signum)
                 if stop:
                     say(f"stopped at {steps:,} env steps/seed: every seed's success >= {thr} in its last "
