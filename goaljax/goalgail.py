@@ -40,6 +40,7 @@ import optax
 from flax import struct
 
 from goaljax import replay
+from goaljax.nets import gram_schmidt_orthogonal
 from goaljax.config import number_or_off
 from goaljax.ddpg_demo import DemoTrainer
 from goaljax.demos import DemoBuffer, as_replay
@@ -49,13 +50,14 @@ LOG_EPS = 1e-8  # their log(· + 1e-8)
 
 
 class Discriminator(nn.Module):
-    """Their Discriminator: Dense(256, tanh) → Dense(256, tanh) → Dense(1), orthogonal init."""
+    """Their Discriminator: Dense(256, tanh) → Dense(256, tanh) → Dense(1), orthogonal init
+    (without LAPACK: ``nets.gram_schmidt_orthogonal`` says why)."""
 
     hidden: int = 256
 
     @nn.compact
     def __call__(self, x):
-        init = nn.initializers.orthogonal(1.0)
+        init = gram_schmidt_orthogonal(1.0)
         x = jnp.tanh(nn.Dense(self.hidden, kernel_init=init)(x))
         x = jnp.tanh(nn.Dense(self.hidden, kernel_init=init)(x))
         return nn.Dense(1, kernel_init=init)(x)[..., 0]

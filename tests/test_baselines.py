@@ -151,3 +151,44 @@ def test_learns_fetch_reach(algo, steps, extra, tmp_path, capsys):
     rows = _rows(d)
     assert set(extra) <= set(rows[-1]) and rows[-1]["queries_used"] == 0
     assert max(r["success_rate"] for r in rows) >= 0.9, [r["success_rate"] for r in rows]
+
+
+def _small(algo):
+    from goaljax.algos import build_trainer
+    from goaljax.config import BaselinesConfig, Config, DDPGConfig, EnvConfig, GoalConfig, RunConfig
+    from goaljax.envs import make
+
+    cfg = Config(EnvConfig(task="point2d", num_envs=4), DDPGConfig(buffer_episodes=64, n_batches=2, hidden=32,
+                                                                   batch_size=32),
+                 RunConfig(algo=algo, eval_every=1, eval_episodes=4, total_env_steps=400),
+                 GoalConfig(expert="scripted", num_demos=4, demo_batch=8, query_budget=2, imitator_hidden=32,
+                            num_dropout_masks=8), BaselinesConfig(pretrain_updates=2, disc_updates=2))
+    return build_trainer(cfg, make("point2d", "native"))
+
+
+def test_orthogonal_init_is_orthonormal_without_lapack():
+    from goaljax.nets import gram_schmidt_orthogonal
+
+    init = gram_schmidt_orthogonal(2.0)
+    for shape in [(7, 32), (32, 32), (32, 1)]:
+        w = np.asarray(init(jax.random.PRNGKey(3), shape))
+        m = w @ w.T if shape[0] < shape[1] else w.T @ w
+        np.testing.assert_allclose(m, 4.0 * np.eye(m.shape[0]), atol=1e-5)
+    w1, w2 = (np.asarray(init(jax.random.PRNGKey(k), (32, 32))) for k in (0, 1))
+    assert not np.allclose(w1, w2)  # a random orthogonal matrix, not a fixed one
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("algo", ["goalgail", "dqfd", "goal", "ddpg_demo", "her"])
+def test_seed_vmapped_programs_make_no_lapack_call(algo):
+    """jaxlib's batched LAPACK kernels split their batch over XLA's CPU pool from inside it
+    and can wait on it forever (a 3-seed goalGAIL run hung so, in its discriminator's
+    orthogonal init): the seed-vmapped init and chunk must not call them."""
+    tr = _small(algo)
+    keys = jax.random.split(jax.random.PRNGKey(0), 3)
+    init = jax.jit(jax.vmap(tr.init)).lower(keys)
+    carry = jax.eval_shape(jax.vmap(tr.init), keys)
+    chunk = jax.jit(jax.vmap(tr.chunk)).lower(carry)
+    for name, low in (("init", init), ("chunk", chunk)):
+        text = low.as_text()
+        assert "lapack" not in text.lower(), f"{algo} {name} calls LAPACK"
