@@ -61,7 +61,7 @@ def main(argv=None):
     p.add_argument("--algo", default="her", choices=["her", "goal"])
     p.add_argument("--confidence", default="bayesian", choices=["bayesian", "quantile", "none"])
     p.add_argument("--num_dropout_masks", type=int, default=500)
-    p.add_argument("--query_candidates", type=int, default=2)
+    p.add_argument("--query_candidates", type=int, default=2, help="0: every episode of the iteration")
     p.add_argument("--score_steps", type=int, default=10)
     a = p.parse_args(argv)
     if a.algo == "goal":
@@ -125,12 +125,14 @@ def goal_stages(a):
     }
     t_iter = timeit(lambda c: compiled(c)[0], c)
     times = {name: timeit(f, c) for name, f in stages.items()}
+    n_cand = a.query_candidates or a.num_envs  # 0: every (failed) episode is scored
+    n_steps = a.score_steps or env.episode_length
     conf_only = jax.jit(lambda c: tr.confidence_of(
-        c, eps.obs[: a.query_candidates, : max(a.score_steps, 1)].reshape(-1, env.observation_size),
-        jnp.repeat(eps.g[: a.query_candidates], max(a.score_steps, 1), 0), k)[0])
+        c, eps.obs[:n_cand, :n_steps].reshape(-1, env.observation_size),
+        jnp.repeat(eps.g[:n_cand], n_steps, 0), k)[0])
     t_conf = timeit(conf_only, c)
     steps = a.num_envs * env.episode_length
-    print(f"GoAL ({a.confidence}, D={a.num_dropout_masks}, {a.query_candidates} candidates × "
+    print(f"GoAL ({a.confidence}, D={a.num_dropout_masks}, {n_cand} candidates × "
           f"{a.score_steps or env.episode_length} steps), task {a.task}, {a.num_envs} envs × H={env.episode_length}, "
           f"n_batches {a.n_batches}, batch {a.batch_size}, physics {env.physics}, jax {jax.__version__}\n")
     print("| stage | time | share of iteration |\n|---|---|---|")

@@ -14,7 +14,7 @@ ALGOS = ("goal", "her", "ddpg", "ddpg_demo", "goalgail", "dqfd")
 GAIL_REWARDS = ("negative", "gail", "airl", "normalized")
 GAIL_INPUTS = ("next_obs", "action")
 CONFIDENCES = ("bayesian", "quantile", "none")
-QUERY_RULES = ("absolute", "recent_quantile")
+QUERY_RULES = ("absolute", "recent_quantile", "paced")
 # numeric settings that act inside the compiled graph only, so one program can run several
 # values of them side by side with the seeds (--grid); the algorithms that read them
 BATCHABLE = {"lambda2": ("goal",), "q_filter_eta": ("goal", "ddpg_demo", "goalgail"),
@@ -127,8 +127,15 @@ class GoalConfig:
                                      "--query_window scores: the same meaning on every task and stage)")
     query_quantile: float = _f(0.8, "recent_quantile: query episodes whose C is at or above this quantile of "
                                     "recent scores (0.8: the most uncertain fifth)")
-    query_window: int = _f(256, "recent_quantile: scores of failed episodes remembered (a ring)")
-    query_candidates: int = _f(2, "failed episodes scored per iteration (picked at random; 0: all of them)")
+    query_spread: Optional[int] = _f(None, "paced: env steps per seed over which the budget is expected to be "
+                                           "spent (default: half of --total_env_steps); each iteration queries "
+                                           "the failures whose C clears the 1 - rate/failures quantile of "
+                                           "recent scores, rate = budget x env steps per iteration / spread")
+    query_window: Optional[int] = _f(None, "recent_quantile, paced: scores of failed episodes remembered, a ring "
+                                           "(default: 256 recent_quantile, 1024 paced)")
+    query_candidates: Optional[int] = _f(None, "failed episodes scored per iteration (picked at random; 0: all of "
+                                               "them; default: 2 with the absolute rule, 16 with the others: scoring 16 of "
+                                               "fetch_push's 38 costs ~11 % of an iteration, all 38 ~23 %)")
     max_queries_per_iter: int = _f(1, "queries per iteration at most (highest C first)")
     score_steps: int = _f(10, "evenly spaced steps per episode whose confidence is averaged (0: all H)")
     relabel_window: float = _f(0.5, "expert relabeling window N as a fraction of H (paper: 0.5)")
@@ -254,6 +261,9 @@ def resolve_defaults(cfg: Config) -> Config:
                             demo_in_batch=pick(g.demo_in_batch, True),
                             query_budget=pick(g.query_budget, r["query_budget"]),
                             query_threshold=pick(g.query_threshold, QUERY_THRESHOLD),
+                            query_window=pick(g.query_window, 1024 if g.query_rule == "paced" else 256),
+                            query_candidates=pick(g.query_candidates, 2 if g.query_rule == "absolute" else 16),
+                            query_spread=pick(g.query_spread, max(cfg.run.total_env_steps // 2, 1)),
                             imitator_train_dropout=pick(g.imitator_train_dropout,
                                                         g.dropout if g.confidence == "bayesian" else 0.0),
                             num_demos=pick(g.num_demos, r["num_demos"]))
@@ -448,6 +458,7 @@ def validate_goal(cfg: Config) -> None:
     if not 0 < g.query_quantile < 1:
         raise ConfigError(f"--query_quantile must be in (0, 1), got {g.query_quantile}")
     positive = {"num_dropout_masks": g.num_dropout_masks, "query_window": g.query_window,
+                "query_spread": g.query_spread,
                 "max_queries_per_iter": g.max_queries_per_iter, "imitator_hidden": g.imitator_hidden,
                 "imitator_layers": g.imitator_layers, "imitator_batch": g.imitator_batch,
                 "lambda2_every": g.lambda2_every, "demo_batch": g.demo_batch}

@@ -8,7 +8,11 @@ One GoAL iteration (paper Algorithm 1; docs/goal.md):
              with c the imitator's Bayesian (Eq. 6) or quantile (Eqs. 4–5) confidence;
 3. query     at most ``max_queries_per_iter`` of them, highest C first, with C ≥ t_qry
              and budget left (masked triggers: shapes are static); the frozen expert
-             replays each from the episode's own initial physics state toward its goal;
+             replays each from the episode's own initial physics state toward its goal.
+             t_qry is the paper's absolute value (``--query_rule absolute``), a quantile
+             of recently scored C (``recent_quantile``), or the quantile that passes
+             about budget × (env steps per iteration) / ``query_spread`` of this
+             iteration's failures (``paced``);
 4. relabel   demos go to Ω; a demo step i is an example for its own goal and for the
              goals achieved at s_{i+1} … s_{min(i+N, H)}                    (Sec. 4.1.1)
              (sampled at train time from the stored demo, not materialized);
@@ -61,10 +65,10 @@ class GoalCarry:
     prio: jax.Array  # (buffer_episodes, H+1) PGS weights, written at replay.slots of base.buffer
     budget_left: jax.Array  # () int32
     owed: jax.Array  # () int32 imitator steps still owed
-    recent: Optional["RecentScores"] = None  # --query_rule recent_quantile only
+    recent: Optional["RecentScores"] = None  # --query_rule recent_quantile and paced only
 
 
-# ----- when to query: the recent-quantile rule ------------------------------------------------
+# ----- when to query: the recent-quantile and paced rules --------------------------------------
 MIN_RECENT = 16  # scores the rule needs before its quantile means anything
 
 
@@ -85,6 +89,26 @@ def recent_threshold(r: RecentScores, q: float):
     while fewer than MIN_RECENT are known: no query is decided on too little)."""
     n = jnp.sum(~jnp.isnan(r.c))  # recent_push is given finite scores only
     return jnp.where(n >= MIN_RECENT, jnp.nanquantile(r.c, q), jnp.inf)
+
+
+def paced_level(rate, n_failed, n_known):
+    """The quantile level of the paced rule, for ``n_failed`` failures scored this
+    iteration and ``n_known`` scores remembered.
+
+    ``rate`` is the queries this iteration should make on average (the budget spread
+    over ``--query_spread`` env steps): each failure is queried when its C clears a level
+    such that it passes with probability ε = rate / n_failed, so that on average ``rate``
+    pass whether 2 or 200 failures are scored (the recent-quantile rule's fixed level
+    passes a fixed share of them instead: 20 % of 38 failures on fetch_push, where one
+    query per iteration was always taken). A score from the remembered distribution
+    exceeds the k-th smallest of m remembered ones with probability 1 − k/(m+1), so the
+    level is the k = (1 − ε)(m + 1) order statistic in ``jnp.nanquantile``'s linear
+    positions (level (k−1)/(m−1)); 1 − ε would pass ~n/(m+1) more per iteration (+0.2
+    with 200 failures and m = 1024). Clipped to [0, 1]: a window too short for ε
+    passes the window's maximum, ~n/(m+1) per iteration."""
+    eps = rate / jnp.maximum(n_failed, 1)
+    m = jnp.maximum(n_known, 2).astype(jnp.float32)
+    return jnp.clip(((1.0 - eps) * (m + 1.0) - 1.0) / (m - 1.0), 0.0, 1.0)
 
 
 def recent_push(r: RecentScores, scores, mask) -> RecentScores:
@@ -126,7 +150,7 @@ class GoalTrainer(AroundDDPG):
         ip = self.imitator.init(k_i, e.observation_size, e.goal_size)
         om = demo_init(max(self.budget, 1), e.episode_length, e.observation_size, e.goal_size, e.action_size)
         prio = jnp.ones((self.cfg.ddpg.buffer_episodes, e.episode_length + 1), jnp.float32)
-        recent = recent_init(self.gc.query_window) if self.gc.query_rule == "recent_quantile" else None
+        recent = recent_init(self.gc.query_window) if self.gc.query_rule in ("recent_quantile", "paced") else None
         return GoalCarry(base, ip, self.imitator.tx.init(ip), om, prio, jnp.asarray(self.budget, jnp.int32),
                          jnp.zeros((), jnp.int32), recent)
 
@@ -187,7 +211,11 @@ class GoalTrainer(AroundDDPG):
         C = conf.reshape(n_cand, -1).mean(1)  # Eq. 3 (the indicator is applied below)
         if self.imitator.confidence != "none":
             C = jnp.where(c.omega.size > 0, C, jnp.inf)  # untrained imitator: query early failures
-        if c.recent is not None:  # the same meaning for every confidence: the most uncertain (1-q) lately
+        finite = cf & jnp.isfinite(C)
+        if gc.query_rule == "paced":  # ~rate queries per iteration, the most uncertain failures lately
+            rate = self.budget * self.cfg.env.num_envs * H / gc.query_spread
+            thr = recent_threshold(c.recent, paced_level(rate, cf.sum(), jnp.sum(~jnp.isnan(c.recent.c))))
+        elif c.recent is not None:  # the same meaning for every confidence: the most uncertain (1-q) lately
             thr = recent_threshold(c.recent, gc.query_quantile)
         else:  # the paper's absolute t_qry; without confidence, every failure is eligible
             thr = knob(c.base, "query_threshold", self.threshold) if self.imitator.confidence != "none" else -jnp.inf
@@ -205,7 +233,6 @@ class GoalTrainer(AroundDDPG):
         owed_new = jnp.where(nq > 0, gc.imitator_epochs * jnp.ceil(
             demo_entries(om, self.window) / gc.imitator_batch).astype(jnp.int32) * nq, 0)
         queried_c = jnp.zeros(n_cand, bool).at[order].set(trigger)
-        finite = cf & jnp.isfinite(C)
         m = {"queries": nq,
              "conf_queried_sum": jnp.sum(jnp.where(queried_c & finite, C, 0.0)),
              "conf_queried_n": jnp.sum(queried_c & finite),

@@ -372,6 +372,50 @@ def test_recent_quantile_queries_are_logged_with_their_c_and_threshold(tmp_path)
     assert plot.main([d, "--queries", "-o", str(tmp_path / "q.png")]) == 0
 
 
+def test_paced_level_passes_the_same_expected_count_for_any_number_of_failures():
+    """With n scores drawn from the distribution the ring remembers, ``rate`` are expected
+    to clear the paced level's quantile whether 4 or 200 failures are scored."""
+    from goaljax import goal as gl
+
+    # eps = 0.5/4: the k = (1 - eps)(m + 1) = 8.75th of m = 9 scores, linear position 7.75 of 8
+    assert float(gl.paced_level(0.5, 4, 9)) == pytest.approx(7.75 / 8)
+    assert float(gl.paced_level(3.0, 2, 9)) == 0.0 and float(gl.paced_level(0.01, 50, 9)) == 1.0  # clipped
+    rng = np.random.default_rng(1)
+    w = 1024
+
+    @jax.jit
+    def thresholds(scores, n):  # one ring per row of remembered Exp(1) scores
+        ring = lambda s: gl.recent_push(gl.recent_init(w), s, jnp.ones(w, bool))
+        return jax.vmap(lambda s: gl.recent_threshold(ring(s), gl.paced_level(0.25, n, w)))(scores)
+
+    for n in (4, 40, 200):
+        thr = np.asarray(thresholds(jnp.asarray(rng.exponential(size=(400, w)), jnp.float32), n))
+        expected = n * np.exp(-thr)  # failures expected to clear it: n · P(Exp(1) ≥ t)
+        assert expected.mean() == pytest.approx(0.25, rel=0.15), n
+
+
+@pytest.mark.timeout(300)
+def test_paced_rule_spreads_the_budget_over_the_run(tmp_path):
+    import json
+    import os
+
+    from goaljax import train
+
+    d = str(tmp_path / "paced")
+    # 20 iterations of 8 envs x 50 steps; budget 20 spread over 32,000 env steps: ~0.25 per
+    # iteration, i.e. ~5 in this run besides the first (C = inf before any demo)
+    assert train.main(["--task", "point2d", "--expert", "scripted", "--query_rule", "paced", "--query_spread",
+                       "32000", "--total_env_steps", "8000", "--eval_every", "10", "--eval_episodes", "10",
+                       "--num_dropout_masks", "20", "--imitator_steps", "8", "--logdir", d]) == 0
+    cfg = json.load(open(os.path.join(d, "config.json")))
+    assert cfg["goal"]["query_candidates"] == 16 and cfg["goal"]["query_window"] == 1024  # the rule's defaults
+    q = [json.loads(line) for line in open(os.path.join(d, "queries.jsonl"))]
+    assert 2 <= len(q) <= 12, len(q)  # far from the 20 the absolute rule spends in these 20 iterations
+    assert max(r["iteration"] for r in q) >= 10  # and not all at the start
+    later = [r for r in q if r["c"] is not None]
+    assert later and all(r["c"] >= r["threshold"] - 1e-6 for r in later)
+
+
 def test_imitator_train_dropout_default_and_effect():
     """MC dropout fits the imitator with its dropout on; quantile and none fit it plainly,
     unless --imitator_train_dropout says otherwise (to compare selection alone)."""
