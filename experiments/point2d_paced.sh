@@ -5,7 +5,9 @@
 # the scripted demonstrator. Selection is compared with one imitator: bayesian's MC
 # dropout (0.1) fits the imitator with dropout, so quantile and none (random C) are fitted
 # with the same dropout here (--imitator_train_dropout 0.1); the last two rows are what
-# quantile and none give with their own defaults (fitted without dropout).
+# quantile and none give with their own defaults (fitted without dropout). C is relative
+# (divided by the imitator's mean c on its own demos, paced's default) but for the raw row;
+# none's random C is never divided.
 # Usage: experiments/point2d_paced.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -17,6 +19,7 @@ run() {  # name, flags
 }
 same="--imitator_train_dropout 0.1"
 run bayesian --confidence bayesian
+run raw_bayesian --confidence bayesian --query_score raw
 run none $same --confidence none
 run quantile $same --confidence quantile
 # the budget spread over twice the run: about 10 queries in it, chosen later
@@ -27,8 +30,8 @@ run none_own --confidence none
 run quantile_own --confidence quantile
 r=experiments/results
 all=""
-for n in bayesian none quantile s24k_bayesian s24k_none s24k_quantile none_own quantile_own; do all="$all $r/point2d_paced_$n"; done
+for n in bayesian raw_bayesian none quantile s24k_bayesian s24k_none s24k_quantile none_own quantile_own; do all="$all $r/point2d_paced_$n"; done
 python -m goaljax.plot $all -o $r/point2d_paced_curves.png --title "point2d: paced queries, 5 seeds"
-python -m goaljax.plot $r/point2d_paced_bayesian $r/point2d_paced_none $r/point2d_paced_s24k_bayesian \
+python -m goaljax.plot $r/point2d_paced_bayesian $r/point2d_paced_raw_bayesian $r/point2d_paced_none $r/point2d_paced_s24k_bayesian \
   $r/point2d_paced_s24k_none --queries -o $r/point2d_paced_queries.png
 python -m goaljax.plot $all --summary 0.8

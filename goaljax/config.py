@@ -15,6 +15,7 @@ GAIL_REWARDS = ("negative", "gail", "airl", "normalized")
 GAIL_INPUTS = ("next_obs", "action")
 CONFIDENCES = ("bayesian", "quantile", "none")
 QUERY_RULES = ("absolute", "recent_quantile", "paced")
+QUERY_SCORES = ("raw", "relative")
 # numeric settings that act inside the compiled graph only, so one program can run several
 # values of them side by side with the seeds (--grid); the algorithms that read them
 BATCHABLE = {"lambda2": ("goal",), "q_filter_eta": ("goal", "ddpg_demo", "goalgail"),
@@ -131,6 +132,10 @@ class GoalConfig:
                                            "spent (default: half of --total_env_steps); each iteration queries "
                                            "the failures whose C clears the 1 - rate/failures quantile of "
                                            "recent scores, rate = budget x env steps per iteration / spread")
+    query_score: Optional[str] = _f(None, "C as measured (raw) or relative: divided by the imitator's mean c on "
+                                          "64 examples of its own demos in Omega, so that fine-tuning, which "
+                                          "lowers c everywhere, does not shift the scale the recent scores set "
+                                          "(default: relative with paced, raw otherwise; none is always raw)")
     query_window: Optional[int] = _f(None, "recent_quantile, paced: scores of failed episodes remembered, a ring "
                                            "(default: 256 recent_quantile, 1024 paced)")
     query_candidates: Optional[int] = _f(None, "failed episodes scored per iteration (picked at random; 0: all of "
@@ -262,6 +267,7 @@ def resolve_defaults(cfg: Config) -> Config:
                             query_budget=pick(g.query_budget, r["query_budget"]),
                             query_threshold=pick(g.query_threshold, QUERY_THRESHOLD),
                             query_window=pick(g.query_window, 1024 if g.query_rule == "paced" else 256),
+                            query_score=pick(g.query_score, "relative" if g.query_rule == "paced" else "raw"),
                             query_candidates=pick(g.query_candidates, 2 if g.query_rule == "absolute" else 16),
                             query_spread=pick(g.query_spread, max(cfg.run.total_env_steps // 2, 1)),
                             imitator_train_dropout=pick(g.imitator_train_dropout,
@@ -455,6 +461,8 @@ def validate_goal(cfg: Config) -> None:
         raise ConfigError(f"unknown confidence {g.confidence!r}; valid: {', '.join(CONFIDENCES)}")
     if g.query_rule not in QUERY_RULES:
         raise ConfigError(f"unknown query_rule {g.query_rule!r}; valid: {', '.join(QUERY_RULES)}")
+    if g.query_score not in QUERY_SCORES:
+        raise ConfigError(f"unknown query_score {g.query_score!r}; valid: {', '.join(QUERY_SCORES)}")
     if not 0 < g.query_quantile < 1:
         raise ConfigError(f"--query_quantile must be in (0, 1), got {g.query_quantile}")
     positive = {"num_dropout_masks": g.num_dropout_masks, "query_window": g.query_window,

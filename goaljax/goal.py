@@ -70,6 +70,7 @@ class GoalCarry:
 
 # ----- when to query: the recent-quantile and paced rules --------------------------------------
 MIN_RECENT = 16  # scores the rule needs before its quantile means anything
+OMEGA_REF = 64  # examples of Ω scored each iteration for --query_score relative
 
 
 @struct.dataclass
@@ -142,6 +143,11 @@ class GoalTrainer(AroundDDPG):
     threshold: float
     budget: int
 
+    @property
+    def relative(self) -> bool:
+        """``--query_score relative``: C is divided by the imitator's mean c on Ω."""
+        return self.gc.query_score == "relative" and self.imitator.confidence != "none"
+
     # ----- setup -------------------------------------------------------------------
     def init(self, key, knobs=None) -> GoalCarry:
         e = self.base.env
@@ -206,9 +212,16 @@ class GoalTrainer(AroundDDPG):
                  if gc.score_steps else jnp.arange(H))
         o = eps.obs[cand][:, steps].reshape(-1, e.observation_size)
         gg = jnp.repeat(eps.g[cand], steps.shape[0], 0)
+        n_ref = OMEGA_REF if self.relative else 0
+        if n_ref:  # the imitator's own examples, scored by the same D networks in the same pass
+            o_ref, g_ref, _ = demo_sample(c.omega, jax.random.fold_in(k_conf, 1), n_ref, self.window)
+            o, gg = jnp.concatenate([o, o_ref]), jnp.concatenate([gg, g_ref])
         conf, cross = self.confidence_of(c, o, gg, k_conf)
-        check_shape("confidence", conf, (n_cand * steps.shape[0],))
-        C = conf.reshape(n_cand, -1).mean(1)  # Eq. 3 (the indicator is applied below)
+        check_shape("confidence", conf, (n_cand * steps.shape[0] + n_ref,))
+        C = conf[: conf.shape[0] - n_ref].reshape(n_cand, -1).mean(1)  # Eq. 3 (the indicator is applied below)
+        c_omega = jnp.mean(conf[conf.shape[0] - n_ref:]) if n_ref else jnp.nan
+        if n_ref:  # relative: C in units of the imitator's mean c on Ω's examples
+            C = C / jnp.maximum(c_omega, 1e-12)
         if self.imitator.confidence != "none":
             C = jnp.where(c.omega.size > 0, C, jnp.inf)  # untrained imitator: query early failures
         finite = cf & jnp.isfinite(C)
@@ -241,7 +254,8 @@ class GoalTrainer(AroundDDPG):
              "demo_success_sum": jnp.sum(jnp.where(trigger, ok, 0.0)),
              "quantile_crossing": cross,
              "query_goals": eps.g[ep], "query_mask": trigger, "query_c": C[order], "query_ok": ok,
-             "query_threshold": jnp.asarray(thr, jnp.float32)}
+             "query_threshold": jnp.asarray(thr, jnp.float32),
+             "conf_omega": jnp.where(c.omega.size > 0, c_omega, jnp.nan).astype(jnp.float32)}
         c = c.replace(omega=om, budget_left=c.budget_left - nq, owed=c.owed + owed_new)
         if c.recent is not None:  # decided on earlier scores; this iteration's join them now
             c = c.replace(recent=recent_push(c.recent, C, finite))

@@ -496,6 +496,7 @@ def goal_metrics(m, i) -> dict:
             "conf_not_queried": _ratio(np.sum(m["conf_other_sum"][i]), np.sum(m["conf_other_n"][i])),
             "demo_success": _ratio(np.sum(m["demo_success_sum"][i]), np.sum(m["queries"][i])),
             "query_threshold": _finite(m["query_threshold"][i][-1]),  # in force at the chunk's last iteration
+            "conf_omega": _finite(np.nanmean(m["conf_omega"][i])) if np.any(np.isfinite(m["conf_omega"][i])) else None,
             "quantile_crossing": float(np.mean(m["quantile_crossing"][i]))})
     return out
 

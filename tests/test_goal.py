@@ -416,6 +416,25 @@ def test_paced_rule_spreads_the_budget_over_the_run(tmp_path):
     assert later and all(r["c"] >= r["threshold"] - 1e-6 for r in later)
 
 
+def test_relative_score_is_c_over_the_imitators_c_on_omega():
+    """--query_score relative divides C by the mean c on Ω's examples, scored by the same
+    D networks: the queried C times that mean is the raw C of the same episode."""
+    kw = dict(confidence="bayesian", query_rule="paced", query_budget=5, max_queries_per_iter=4, query_spread=10)
+    rel, raw = _trainer(query_score="relative", **kw), _trainer(query_score="raw", **kw)
+    c, _ = jax.jit(rel.chunk)(jax.jit(rel.init)(jax.random.PRNGKey(0)))  # Ω holds demos now
+    assert int(c.omega.size) > 0
+    eps, s_T = rel.base.collect_states(c.base, jax.random.PRNGKey(1))
+    k = jax.random.PRNGKey(2)
+    _, m_rel = jax.jit(rel.score_and_query)(c, eps, s_T, k)
+    _, m_raw = jax.jit(raw.score_and_query)(c, eps, s_T, k)
+    c_om = float(m_rel["conf_omega"])
+    assert 0 < c_om < np.inf and np.isnan(float(m_raw["conf_omega"]))
+    a, b = np.asarray(m_rel["query_c"]), np.asarray(m_raw["query_c"])
+    ok = np.isfinite(a)
+    assert ok.any()
+    np.testing.assert_allclose(a[ok] * c_om, b[ok], rtol=1e-5)  # the same episodes, the same order
+
+
 def test_imitator_train_dropout_default_and_effect():
     """MC dropout fits the imitator with its dropout on; quantile and none fit it plainly,
     unless --imitator_train_dropout says otherwise (to compare selection alone)."""
