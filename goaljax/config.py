@@ -128,10 +128,10 @@ class GoalConfig:
                                      "--query_window scores: the same meaning on every task and stage)")
     query_quantile: float = _f(0.8, "recent_quantile: query episodes whose C is at or above this quantile of "
                                     "recent scores (0.8: the most uncertain fifth)")
-    query_spread: Optional[int] = _f(None, "paced: env steps per seed over which the budget is expected to be "
-                                           "spent (default: half of --total_env_steps); each iteration queries "
-                                           "the failures whose C clears the 1 - rate/failures quantile of "
-                                           "recent scores, rate = budget x env steps per iteration / spread")
+    query_spread: Optional[int] = _f(None, "paced: env steps per seed over which the budget is spent on a schedule "
+                                           "(default: half of --total_env_steps); each iteration queries the "
+                                           "failures whose C clears the quantile of recent scores that passes, on "
+                                           "average, the queries due by the schedule")
     query_score: Optional[str] = _f(None, "C as measured (raw) or relative: divided by the imitator's mean c on "
                                           "64 examples of its own demos in Omega, so that fine-tuning, which "
                                           "lowers c everywhere, does not shift the scale the recent scores set "

@@ -85,21 +85,29 @@ def recent_init(window: int) -> RecentScores:
     return RecentScores(jnp.full((window,), jnp.nan, jnp.float32), jnp.zeros((), jnp.int32))
 
 
-def recent_threshold(r: RecentScores, q: float):
-    """t_qry of the recent-quantile rule: the q-quantile of the remembered scores (+inf
-    while fewer than MIN_RECENT are known: no query is decided on too little)."""
-    n = jnp.sum(~jnp.isnan(r.c))  # recent_push is given finite scores only
-    return jnp.where(n >= MIN_RECENT, jnp.nanquantile(r.c, q), jnp.inf)
+def recent_threshold(r: RecentScores, q, span=None):
+    """t_qry of the recent-quantile rule: the q-quantile of the remembered scores, or of
+    the newest ``span`` of them (+inf while fewer than MIN_RECENT are known: no query is
+    decided on too little)."""
+    c = r.c if span is None else jnp.where(recent_age(r) < span, r.c, jnp.nan)
+    n = jnp.sum(~jnp.isnan(c))  # recent_push is given finite scores only
+    return jnp.where(n >= MIN_RECENT, jnp.nanquantile(c, q), jnp.inf)
+
+
+def recent_age(r: RecentScores):
+    """Scores written since each slot was (0: the newest)."""
+    w = r.c.shape[0]
+    return (r.ptr - 1 - jnp.arange(w)) % w
 
 
 def paced_level(rate, n_failed, n_known):
     """The quantile level of the paced rule, for ``n_failed`` failures scored this
     iteration and ``n_known`` scores remembered.
 
-    ``rate`` is the queries this iteration should make on average (the budget spread
-    over ``--query_spread`` env steps): each failure is queried when its C clears a level
-    such that it passes with probability ε = rate / n_failed, so that on average ``rate``
-    pass whether 2 or 200 failures are scored (the recent-quantile rule's fixed level
+    ``rate`` is the queries this iteration should make on average: each failure is
+    queried when its C clears a level such that it passes with probability
+    ε = rate / n_failed, so that on average ``rate`` pass whether 2 or 200 failures are
+    scored (the recent-quantile rule's fixed level
     passes a fixed share of them instead: 20 % of 38 failures on fetch_push, where one
     query per iteration was always taken). A score from the remembered distribution
     exceeds the k-th smallest of m remembered ones with probability 1 − k/(m+1), so the
@@ -110,6 +118,29 @@ def paced_level(rate, n_failed, n_known):
     eps = rate / jnp.maximum(n_failed, 1)
     m = jnp.maximum(n_known, 2).astype(jnp.float32)
     return jnp.clip(((1.0 - eps) * (m + 1.0) - 1.0) / (m - 1.0), 0.0, 1.0)
+
+
+PACED_ORDER = 4  # the paced threshold sits about this many scores from the top of its span
+
+
+def paced_threshold(r: RecentScores, due, n_failed):
+    """The paced rule's t_qry, for ``due`` queries behind schedule and ``n_failed``
+    failures scored this iteration.
+
+    The schedule is rate × iterations so far (rate = budget × env steps per iteration /
+    ``--query_spread``); ``due`` is that minus the queries made. Each failure then passes
+    with probability ε = due / n_failed: the ``paced_level`` quantile of the newest
+    PACED_ORDER / ε scores (at least MIN_RECENT, at most the ring); +inf when the run is
+    on or ahead of schedule. A fixed level of a fixed ring does not keep the pace: as
+    the imitator learns, scores fall below the ones remembered from earlier (point2d,
+    the whole 1024-score ring: no query after the 5th iteration of 24 where ~6 were due);
+    tying ε to the queries due lowers the threshold until the pace is met, and confidence
+    decides which failures, and within a few iterations when."""
+    eps = due / jnp.maximum(n_failed, 1)
+    span = jnp.clip(jnp.ceil(PACED_ORDER / jnp.maximum(eps, 1e-9)), MIN_RECENT, r.c.shape[0])
+    known = jnp.sum((recent_age(r) < span) & ~jnp.isnan(r.c))
+    thr = recent_threshold(r, paced_level(due, n_failed, known), span)
+    return jnp.where(due > 0, thr, jnp.inf)
 
 
 def recent_push(r: RecentScores, scores, mask) -> RecentScores:
@@ -227,7 +258,8 @@ class GoalTrainer(AroundDDPG):
         finite = cf & jnp.isfinite(C)
         if gc.query_rule == "paced":  # ~rate queries per iteration, the most uncertain failures lately
             rate = self.budget * self.cfg.env.num_envs * H / gc.query_spread
-            thr = recent_threshold(c.recent, paced_level(rate, cf.sum(), jnp.sum(~jnp.isnan(c.recent.c))))
+            due = rate * (c.base.iteration + 1).astype(jnp.float32) - (self.budget - c.budget_left)
+            thr = paced_threshold(c.recent, due, cf.sum())
         elif c.recent is not None:  # the same meaning for every confidence: the most uncertain (1-q) lately
             thr = recent_threshold(c.recent, gc.query_quantile)
         else:  # the paper's absolute t_qry; without confidence, every failure is eligible

@@ -394,26 +394,45 @@ def test_paced_level_passes_the_same_expected_count_for_any_number_of_failures()
         assert expected.mean() == pytest.approx(0.25, rel=0.15), n
 
 
+def test_paced_threshold_follows_the_schedule_and_the_newest_scores():
+    from goaljax import goal as gl
+
+    r = gl.recent_init(1024)
+    old, new = np.full(512, 10.0, np.float32), np.linspace(0, 1, 512).astype(np.float32)
+    for part in (old, new):  # 512 high scores, then 512 low ones: the imitator learned
+        r = gl.recent_push(r, jnp.asarray(part), jnp.ones(512, bool))
+    np.testing.assert_array_equal(np.asarray(gl.recent_age(r))[[1023, 0, 512]], [0, 1023, 511])
+    assert float(gl.paced_threshold(r, 0.0, 8)) == np.inf and float(gl.paced_threshold(r, -1.0, 8)) == np.inf
+    # due 0.25 of 8 failures: eps 1/32, span 4 / eps = 128 newest scores, the k = (1 - eps)(129)th
+    t = float(gl.paced_threshold(r, 0.25, 8))
+    span = new[-128:]
+    want = np.quantile(span, ((1 - 1 / 32) * 129 - 1) / 127)
+    assert t == pytest.approx(float(want), rel=1e-5) and t < 1.0  # the old 10s play no part
+    assert float(gl.paced_threshold(r, 8.0, 8)) == pytest.approx(float(new[-16:].min()))  # eps 1: all pass
+
+
 @pytest.mark.timeout(300)
-def test_paced_rule_spreads_the_budget_over_the_run(tmp_path):
-    import json
-    import os
+def test_paced_rule_spreads_the_budget_over_the_run():
+    from goaljax.config import Config, GoalConfig, RunConfig, resolve_defaults
 
-    from goaljax import train
-
-    d = str(tmp_path / "paced")
-    # 20 iterations of 8 envs x 50 steps; budget 20 spread over 32,000 env steps: ~0.25 per
-    # iteration, i.e. ~5 in this run besides the first (C = inf before any demo)
-    assert train.main(["--task", "point2d", "--expert", "scripted", "--query_rule", "paced", "--query_spread",
-                       "32000", "--total_env_steps", "8000", "--eval_every", "10", "--eval_episodes", "10",
-                       "--num_dropout_masks", "20", "--imitator_steps", "8", "--logdir", d]) == 0
-    cfg = json.load(open(os.path.join(d, "config.json")))
-    assert cfg["goal"]["query_candidates"] == 16 and cfg["goal"]["query_window"] == 1024  # the rule's defaults
-    q = [json.loads(line) for line in open(os.path.join(d, "queries.jsonl"))]
-    assert 2 <= len(q) <= 12, len(q)  # far from the 20 the absolute rule spends in these 20 iterations
-    assert max(r["iteration"] for r in q) >= 10  # and not all at the start
-    later = [r for r in q if r["c"] is not None]
-    assert later and all(r["c"] >= r["threshold"] - 1e-6 for r in later)
+    g = resolve_defaults(Config(run=RunConfig(total_env_steps=8000), goal=GoalConfig(query_rule="paced"))).goal
+    assert (g.query_candidates, g.query_window, g.query_spread, g.query_score) == (16, 1024, 4000, "relative")
+    # 24 iterations of 8 envs x 50 steps; budget 20 spread over 32,000 env steps: 0.25 per
+    # iteration, ~6 in these 24 besides the first (C = inf before any demo); the absolute
+    # rule at t_qry = 0 would spend all 20 in the first 20
+    tr = _trainer(confidence="bayesian", query_rule="paced", query_budget=20, query_spread=32000)
+    c = jax.jit(tr.init)(jax.random.PRNGKey(0))
+    chunk = jax.jit(tr.chunk)
+    q, thr = [], []
+    for _ in range(8):
+        c, m = chunk(c)
+        q += list(np.asarray(m["queries"]))
+        thr += list(np.asarray(m["query_threshold"]))
+    q, thr = np.asarray(q), np.asarray(thr)
+    assert 4 <= q.sum() <= 8, q  # on schedule: 0.25 x 24 = 6
+    assert np.nonzero(q)[0].max() >= 12  # not all at the start
+    assert np.isfinite(thr[1:][q[1:] > 0]).all()  # after the first, each decided on remembered scores
+    assert np.isinf(thr).any()  # and none while ahead of schedule
 
 
 def test_relative_score_is_c_over_the_imitators_c_on_omega():
