@@ -10,9 +10,9 @@ One GoAL iteration (paper Algorithm 1; docs/goal.md):
              and budget left (masked triggers: shapes are static); the frozen expert
              replays each from the episode's own initial physics state toward its goal.
              t_qry is the paper's absolute value (``--query_rule absolute``), a quantile
-             of recently scored C (``recent_quantile``), or the quantile that passes
-             about budget × (env steps per iteration) / ``query_spread`` of this
-             iteration's failures (``paced``);
+             of recently scored C (``recent_quantile``), or the quantile of recent C
+             that passes, on average, the queries due by a schedule spreading the
+             budget over ``query_spread`` env steps (``paced``);
 4. relabel   demos go to Ω; a demo step i is an example for its own goal and for the
              goals achieved at s_{i+1} … s_{min(i+N, H)}                    (Sec. 4.1.1)
              (sampled at train time from the stored demo, not materialized);
@@ -107,9 +107,8 @@ def paced_level(rate, n_failed, n_known):
     ``rate`` is the queries this iteration should make on average: each failure is
     queried when its C clears a level such that it passes with probability
     ε = rate / n_failed, so that on average ``rate`` pass whether 2 or 200 failures are
-    scored (the recent-quantile rule's fixed level
-    passes a fixed share of them instead: 20 % of 38 failures on fetch_push, where one
-    query per iteration was always taken). A score from the remembered distribution
+    scored (the recent-quantile rule's fixed level passes a fixed share of them instead:
+    20 % of 38 failures on fetch_push, where one query per iteration was always taken). A score from the remembered distribution
     exceeds the k-th smallest of m remembered ones with probability 1 − k/(m+1), so the
     level is the k = (1 − ε)(m + 1) order statistic in ``jnp.nanquantile``'s linear
     positions (level (k−1)/(m−1)); 1 − ε would pass ~n/(m+1) more per iteration (+0.2
@@ -256,7 +255,7 @@ class GoalTrainer(AroundDDPG):
         if self.imitator.confidence != "none":
             C = jnp.where(c.omega.size > 0, C, jnp.inf)  # untrained imitator: query early failures
         finite = cf & jnp.isfinite(C)
-        if gc.query_rule == "paced":  # ~rate queries per iteration, the most uncertain failures lately
+        if gc.query_rule == "paced":  # the queries due by the schedule, the most uncertain failures lately
             rate = self.budget * self.cfg.env.num_envs * H / gc.query_spread
             due = rate * (c.base.iteration + 1).astype(jnp.float32) - (self.budget - c.budget_left)
             thr = paced_threshold(c.recent, due, cf.sum())
