@@ -12,8 +12,9 @@ agent taken out, on point2d with its scripted expert:
   random one (``random``), replayed by the expert from the episode's initial state and
   added to Ω; then ``--steps`` imitator steps on Ω (relabeled within the window N);
 * after each round, the imitator's error against the expert on a fixed test set of
-  (s, g) drawn from the same kind of episodes: mean ||f(s, g) − a*(s, g)||², and the
-  Spearman correlation of C with that error per test episode (is C informative?).
+  (s, g) drawn from the same kind of episodes: mean ||f(s, g) − a*(s, g)||², and after
+  rounds 1, 5, 10 and 20 the Spearman correlation of C with that error per test
+  episode (is C informative?).
 
 Both strategies see the same candidates and the same keys in every round of a seed.
 
@@ -41,6 +42,9 @@ def build(confidence: str, dropout: float, masks: int, train_dropout: float | No
                  GoalConfig(expert="scripted", confidence=confidence, dropout=dropout, num_dropout_masks=masks,
                             imitator_train_dropout=train_dropout, query_budget=64))
     return build_trainer(cfg, make("point2d", "native"))
+
+
+RHO_ROUNDS = (0, 4, 9, 19)  # rounds after which Spearman(C, error) is measured
 
 
 def spearman(a, b):
@@ -112,7 +116,7 @@ def run(args, seed: int) -> dict:
             err = np.asarray(episode_err(c, test_eps))
             errs.append(float(err.mean()))
             oks.append(float(ok))
-            if tr.imitator.confidence != "none":
+            if r in RHO_ROUNDS:  # scoring every test episode with D networks is the costly part
                 rhos.append(spearman(np.asarray(episode_c(c, test_eps, k_test)), err))
         out[strategy] = {"error": errs, "rho_c_error": rhos, "demo_success": float(np.mean(oks))}
     return out
@@ -128,7 +132,7 @@ def main(argv=None) -> int:
     p.add_argument("--rounds", type=int, default=20)
     p.add_argument("--candidates", type=int, default=16)
     p.add_argument("--steps", type=int, default=400, help="imitator steps after each demo")
-    p.add_argument("--test_batches", type=int, default=16, help="test episodes: this many x --candidates")
+    p.add_argument("--test_batches", type=int, default=8, help="test episodes: this many x --candidates")
     p.add_argument("--out", default=None, help="append the result as one JSON line here")
     a = p.parse_args(argv)
     t0 = time.time()
@@ -137,15 +141,18 @@ def main(argv=None) -> int:
     err = {s: np.asarray([r[s]["error"] for r in runs]) for s in ("max_c", "random")}
     print(f"point2d imitator, {a.confidence} (dropout {a.dropout}, D={a.masks}), {a.seeds} seeds, "
           f"{a.candidates} candidates, {a.steps} steps per demo; mean ||f - a*||^2 on the test episodes:")
-    print("| demos | max C | random | max C - random (mean +- SD over seeds) | Spearman(C, error), max C run |")
+    print("| demos | max C | random | max C - random (mean +- SD over seeds) | Spearman(C, error): max C run / random run |")
     print("|---|---|---|---|---|")
     for r in sorted({0, 1, 2, 4, 9, 14, a.rounds - 1}):
         if r >= a.rounds:
             continue
         d = err["max_c"][:, r] - err["random"][:, r]
-        rho = np.mean([x["max_c"]["rho_c_error"][r] for x in runs]) if runs[0]["max_c"]["rho_c_error"] else float("nan")
+        rho = "-"
+        if r in RHO_ROUNDS:
+            j = [x for x in RHO_ROUNDS if x < a.rounds].index(r)
+            rho = " / ".join(f"{np.mean([x[s]['rho_c_error'][j] for x in runs]):.2f}" for s in ("max_c", "random"))
         print(f"| {r + 1} | {err['max_c'][:, r].mean():.4f} | {err['random'][:, r].mean():.4f} | "
-              f"{d.mean():+.4f} +- {d.std():.4f} | {rho:.2f} |")
+              f"{d.mean():+.4f} +- {d.std():.4f} | {rho} |")
     print(f"({res['wall_s']} s)")
     if a.out:
         with open(a.out, "a") as f:
