@@ -140,7 +140,7 @@ class GoalConfig:
                                            "(default: 256 recent_quantile, 1024 paced)")
     query_candidates: Optional[int] = _f(None, "failed episodes scored per iteration (picked at random; 0: all of "
                                                "them; default: 2 with the absolute rule, 16 with the others: scoring 16 of "
-                                               "fetch_push's 38 costs ~11 % of an iteration, all 38 ~23 %)")
+                                               "fetch_push's 38 costs ~11 percent of an iteration, all 38 ~23 percent)")
     max_queries_per_iter: int = _f(1, "queries per iteration at most (highest C first)")
     score_steps: int = _f(10, "evenly spaced steps per episode whose confidence is averaged (0: all H)")
     relabel_window: float = _f(0.5, "expert relabeling window N as a fraction of H (paper: 0.5)")

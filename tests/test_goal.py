@@ -439,10 +439,15 @@ def test_relative_score_is_c_over_the_imitators_c_on_omega():
     """--query_score relative divides C by the mean c on Ω's examples, scored by the same
     D networks: the queried C times that mean is the raw C of the same episode."""
     kw = dict(confidence="bayesian", query_rule="paced", query_budget=5, max_queries_per_iter=4, query_spread=10)
+    from goaljax.demos import demo_add
+
     rel, raw = _trainer(query_score="relative", **kw), _trainer(query_score="raw", **kw)
-    c, _ = jax.jit(rel.chunk)(jax.jit(rel.init)(jax.random.PRNGKey(0)))  # Ω holds demos now
-    assert int(c.omega.size) > 0
+    c = jax.jit(rel.init)(jax.random.PRNGKey(0))
     eps, s_T = rel.base.collect_states(c.base, jax.random.PRNGKey(1))
+    s0 = jax.vmap(rel.base.env.reset_to)(s_T.init_physics, s_T.desired_goal)
+    demo, ok = rel.demo_rollout(s0, jax.random.PRNGKey(3))  # Ω holds 3 demos, the imitator is untrained
+    c = c.replace(omega=demo_add(c.omega, demo, ok, jnp.arange(ok.shape[0]) < 3))
+    assert int(c.omega.size) == 3
     k = jax.random.PRNGKey(2)
     _, m_rel = jax.jit(rel.score_and_query)(c, eps, s_T, k)
     _, m_raw = jax.jit(raw.score_and_query)(c, eps, s_T, k)
