@@ -123,9 +123,11 @@ class GoalConfig:
     query_budget: Optional[int] = _f(None, "queries per run (default: the task's recipe)", recipe=True)
     query_threshold: Optional[float] = _f(None, "t_qry: query when C >= t_qry (default 0, docs/goal.md; "
                                                 "paper: Fetch 0.32/0.43, Hand 0.58/0.27 on an unstated scale)")
-    query_rule: str = _f("absolute", "when to query: absolute (C >= --query_threshold, the paper's rule) or "
+    query_rule: str = _f("absolute", "when to query: absolute (C >= --query_threshold, the paper's rule), "
                                      "recent_quantile (C >= the --query_quantile quantile of the last "
-                                     "--query_window scores: the same meaning on every task and stage)")
+                                     "--query_window scores: the same meaning on every task and stage) or "
+                                     "paced (the budget on a schedule over --query_spread env steps, the "
+                                     "most uncertain recent failures queried as it falls due)")
     query_quantile: float = _f(0.8, "recent_quantile: query episodes whose C is at or above this quantile of "
                                     "recent scores (0.8: the most uncertain fifth)")
     query_spread: Optional[int] = _f(None, "paced: env steps per seed over which the budget is spent on a schedule "
