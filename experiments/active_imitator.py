@@ -56,8 +56,7 @@ def run(args, seed: int) -> dict:
     from goaljax.demos import demo_add
 
     tr = build(args.confidence, args.dropout, args.masks, args.train_dropout)
-    e, H = tr.base.env, tr.base.env.episode_length
-    steps = jnp.linspace(0, H - 1, tr.gc.score_steps).round().astype(jnp.int32)
+    e = tr.base.env
     c0 = jax.jit(tr.init)(jax.random.PRNGKey(seed))
 
     @jax.jit
@@ -66,21 +65,18 @@ def run(args, seed: int) -> dict:
         return eps, s_T
 
     @jax.jit
-    def episode_c(c, eps, key):
-        o = eps.obs[:, steps].reshape(-1, e.observation_size)
-        g = jnp.repeat(eps.g, steps.shape[0], 0)
+    def episode_c(c, eps, key):  # C as GoAL scores it (Eq. 3), on the same steps
+        o, g = tr.score_inputs(eps.obs, eps.g)
         conf, _ = tr.confidence_of(c, o, g, key)
         return conf.reshape(eps.g.shape[0], -1).mean(1)
 
     @jax.jit
-    def episode_err(c, eps):
-        o = eps.obs[:, steps]
-        g = jnp.broadcast_to(eps.g[:, None], o.shape[:2] + eps.g.shape[-1:])
+    def episode_err(c, eps):  # the imitator's error against the expert, on the same steps
+        o, g = tr.score_inputs(eps.obs, eps.g)
         no, ng = tr.base.normalize_inputs(c.base, o, g)
         f = tr.imitator.act(c.imitator, no, ng)
-        a = jax.vmap(lambda oi, gi: tr.demonstrator(oi, gi, jax.random.PRNGKey(0)))(
-            o.reshape(-1, o.shape[-1]), g.reshape(-1, g.shape[-1]))
-        return jnp.mean(jnp.sum((f - a.reshape(f.shape)) ** 2, -1), 1)
+        a = jax.vmap(lambda oi, gi: tr.demonstrator(oi, gi, jax.random.PRNGKey(0)))(o, g)
+        return jnp.sum((f - a) ** 2, -1).reshape(eps.g.shape[0], -1).mean(1)
 
     @jax.jit
     def add_and_fit(c, eps, s_T, i, key):

@@ -108,12 +108,13 @@ def paced_level(rate, n_failed, n_known):
     queried when its C clears a level such that it passes with probability
     ε = rate / n_failed, so that on average ``rate`` pass whether 2 or 200 failures are
     scored (the recent-quantile rule's fixed level passes a fixed share of them instead:
-    20 % of 38 failures on fetch_push, where one query per iteration was always taken). A score from the remembered distribution
-    exceeds the k-th smallest of m remembered ones with probability 1 − k/(m+1), so the
-    level is the k = (1 − ε)(m + 1) order statistic in ``jnp.nanquantile``'s linear
-    positions (level (k−1)/(m−1)); 1 − ε would pass ~n/(m+1) more per iteration (+0.2
-    with 200 failures and m = 1024). Clipped to [0, 1]: a window too short for ε
-    passes the window's maximum, ~n/(m+1) per iteration."""
+    20 % of 38 failures on fetch_push, where one query per iteration was always taken).
+    A score from the remembered distribution exceeds the k-th smallest of m remembered
+    ones with probability 1 − k/(m+1), so the level is the k = (1 − ε)(m + 1) order
+    statistic in ``jnp.nanquantile``'s linear positions (level (k−1)/(m−1)); 1 − ε would
+    pass ~n/(m+1) more per iteration (+0.2 with 200 failures and m = 1024). Clipped to
+    [0, 1]: a window too short for ε passes the window's maximum, ~n/(m+1) per
+    iteration."""
     eps = rate / jnp.maximum(n_failed, 1)
     m = jnp.maximum(n_known, 2).astype(jnp.float32)
     return jnp.clip(((1.0 - eps) * (m + 1.0) - 1.0) / (m - 1.0), 0.0, 1.0)
@@ -222,6 +223,15 @@ class GoalTrainer(AroundDDPG):
         paid = jnp.minimum(c.owed, n)
         return c.replace(imitator=ip, imitator_opt=opt, owed=c.owed - paid), (lsum, paid)
 
+    def score_inputs(self, obs, g):
+        """The (obs, goal) rows whose c is averaged into each episode's C: ``score_steps``
+        evenly spaced steps (all H with 0) of episodes ``obs`` (n, H+1, ·), flattened
+        episode by episode: (n · steps, ·) each."""
+        H = self.base.env.episode_length
+        steps = (jnp.linspace(0, H - 1, self.gc.score_steps).round().astype(jnp.int32)
+                 if self.gc.score_steps else jnp.arange(H))
+        return obs[:, steps].reshape(-1, obs.shape[-1]), jnp.repeat(g, steps.shape[0], 0)
+
     def confidence_of(self, c: GoalCarry, o, g, key):
         """c(s, g) for a flat batch of raw obs/goals: (n,), and the quantile crossing rate."""
         no, ng = self.base.normalize_inputs(c.base, o, g)
@@ -238,19 +248,17 @@ class GoalTrainer(AroundDDPG):
         n_cand = min(gc.query_candidates, n) if gc.query_candidates else n
         cand = jax.lax.top_k(jnp.where(failed, jax.random.uniform(k_pick, (n,)), -1.0), n_cand)[1]
         cf = failed[cand]
-        steps = (jnp.linspace(0, H - 1, gc.score_steps).round().astype(jnp.int32)
-                 if gc.score_steps else jnp.arange(H))
-        o = eps.obs[cand][:, steps].reshape(-1, e.observation_size)
-        gg = jnp.repeat(eps.g[cand], steps.shape[0], 0)
-        n_ref = OMEGA_REF if self.relative else 0
-        if n_ref:  # the imitator's own examples, scored by the same D networks in the same pass
-            o_ref, g_ref, _ = demo_sample(c.omega, jax.random.fold_in(k_conf, 1), n_ref, self.window)
+        o, gg = self.score_inputs(eps.obs[cand], eps.g[cand])
+        n_scored = o.shape[0]
+        if self.relative:  # the imitator's own examples, scored by the same D networks in the same pass
+            o_ref, g_ref, _ = demo_sample(c.omega, jax.random.fold_in(k_conf, 1), OMEGA_REF, self.window)
             o, gg = jnp.concatenate([o, o_ref]), jnp.concatenate([gg, g_ref])
         conf, cross = self.confidence_of(c, o, gg, k_conf)
-        check_shape("confidence", conf, (n_cand * steps.shape[0] + n_ref,))
-        C = conf[: conf.shape[0] - n_ref].reshape(n_cand, -1).mean(1)  # Eq. 3 (the indicator is applied below)
-        c_omega = jnp.mean(conf[conf.shape[0] - n_ref:]) if n_ref else jnp.nan
-        if n_ref:  # relative: C in units of the imitator's mean c on Ω's examples
+        check_shape("confidence", conf, (n_scored + (OMEGA_REF if self.relative else 0),))
+        C = conf[:n_scored].reshape(n_cand, -1).mean(1)  # Eq. 3 (the indicator is applied below)
+        c_omega = jnp.nan
+        if self.relative:  # C in units of the imitator's mean c on Ω's examples
+            c_omega = jnp.mean(conf[n_scored:])
             C = C / jnp.maximum(c_omega, 1e-12)
         if self.imitator.confidence != "none":
             C = jnp.where(c.omega.size > 0, C, jnp.inf)  # untrained imitator: query early failures

@@ -40,10 +40,10 @@ import optax
 from flax import struct
 
 from goaljax import replay
-from goaljax.nets import gram_schmidt_orthogonal
 from goaljax.config import number_or_off
 from goaljax.ddpg_demo import DemoTrainer
 from goaljax.demos import DemoBuffer, as_replay
+from goaljax.nets import gram_schmidt_orthogonal
 from goaljax.trainer import Carry, Trainer, knob, scan_mean
 
 LOG_EPS = 1e-8  # their log(· + 1e-8)
