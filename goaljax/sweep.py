@@ -45,6 +45,12 @@ folder, as if the cell had run alone (to float rounding: a vmap of another size 
 the last bits). Settings that change shapes or code (the relabel window, the query
 budget, the confidence, the algorithm, ...) run as separate programs. ``batch = false``
 runs every cell alone.
+
+``split_seeds = true`` runs each seed of a cell as its own program, in
+``OUT/cells/<cell>__seed=<k>/`` (the first seed of every cell, then the second, ...), and merges their rows into the cell's folder once all are
+done (as if they had run in one program, to float rounding). Each program is then short
+enough to finish in one sitting: a long sweep makes progress that outlives its
+checkpoints (a checkpoint holds the replay buffer, ~100 MB per seed; metrics are kept).
 """
 
 from __future__ import annotations
@@ -64,11 +70,12 @@ from goaljax.cli import SECTIONS, field_kind
 from goaljax.config import BATCHABLE, ConfigError
 
 KEYS = {"name", "task", "tasks", "algo", "seeds", "seed", "total_env_steps", "flags", "grid", "cells", "metric",
-        "paper", "batch"}
+        "paper", "batch", "split_seeds"}
 METRICS = ("final_success", "steps_to", "convergence")
 COLUMNS = ("success_rate", "success_unseen")  # which evaluation: the training goals', or the held-out half's
 RESERVED = {"task", "algo", "num_seeds", "seed", "total_env_steps", "logdir", "resume"}  # the spec sets these
 DONE = "sweep_done.json"
+STOPPED = (128 + 2, 128 + 15)  # goaljax.train's exit codes after SIGINT, SIGTERM
 
 
 class SpecError(ValueError):
@@ -146,10 +153,11 @@ class Spec:
     explicit: tuple = ()  # [[cells]]: ((flag, value), ...) per cell, instead of the grid
     also: tuple = ()  # further metric kinds tabulated beside ``metric``
     batch: bool = True  # run the cells of a row that differ only in BATCHABLE flags as one program
+    split_seeds: bool = False  # run each seed of a cell as its own program (then merged into the cell)
 
     def batched_flags(self) -> list[str]:
         """The grid's flags whose numeric values one program runs side by side (none for [[cells]])."""
-        if not self.batch or self.explicit:
+        if not self.batch or self.explicit or self.split_seeds:
             return []
         return [k for k in self.grid if k in BATCHABLE and (self.algo or "goal") in BATCHABLE[k]
                 and sum(is_number(v) for v in self.grid[k]) > 1]
@@ -194,11 +202,13 @@ class Spec:
         combos = itertools.product(*(self.grid[k] for k in names)) if names else [()]
         return [Cell(t, tuple(zip(names, c))) for t in self.tasks for c in combos]
 
-    def argv(self, cell: Cell, logdir: str) -> list[str]:
+    def argv(self, cell: Cell, logdir: str, seed: typing.Optional[int] = None) -> list[str]:
+        """The cell's ``goaljax.train`` command; ``seed``: of that seed alone (split_seeds)."""
         types = flag_types()
         values = dict(cell.values)
         algo = values.pop("algo", self.algo)
-        a = ["--task", cell.task, "--num_seeds", str(self.seeds), "--seed", str(self.seed),
+        n, first = (self.seeds, self.seed) if seed is None else (1, seed)
+        a = ["--task", cell.task, "--num_seeds", str(n), "--seed", str(first),
              "--total_env_steps", str(self.total_env_steps), "--logdir", logdir]
         if algo:
             a += ["--algo", algo]
@@ -270,9 +280,11 @@ def load_spec(path: str) -> Spec:
                 algo=raw.get("algo"), seeds=raw["seeds"], seed=raw.get("seed", 0),
                 total_env_steps=raw["total_env_steps"], flags=flags, grid=grid, metric=kind, threshold=float(thr),
                 paper=raw.get("paper", {}), column=column,
-                explicit=tuple(tuple(c.items()) for c in explicit), also=tuple(also), batch=raw.get("batch", True))
-    if not isinstance(spec.batch, bool):
-        raise SpecError(f"batch must be true or false, got {spec.batch!r}")
+                explicit=tuple(tuple(c.items()) for c in explicit), also=tuple(also), batch=raw.get("batch", True),
+                split_seeds=raw.get("split_seeds", False))
+    for k in ("batch", "split_seeds"):
+        if not isinstance(getattr(spec, k), bool):
+            raise SpecError(f"{k} must be true or false, got {getattr(spec, k)!r}")
     keys = [c.key for c in spec.cells()]
     if len(set(keys)) < len(keys):
         raise SpecError(f"two cells are the same: {next(k for k in keys if keys.count(k) > 1)}")
@@ -357,6 +369,7 @@ class Step:
     d: str
     argv: list
     action: str
+    seed: typing.Optional[int] = None  # split_seeds: the one seed this program runs
 
     @property
     def key(self) -> str:
@@ -372,17 +385,57 @@ def cell_done(out: str, spec: Spec, c: Cell) -> bool:
     return os.path.isfile(done) and rundir.read_json(done).get("argv") == spec.argv(c, cell_dir(out, c))
 
 
+def seed_dir(out: str, c: Cell, seed: int) -> str:
+    """split_seeds: the run of one seed of cell ``c`` (merged into the cell's folder once all are done)."""
+    return os.path.join(out, "cells", f"{c.folder}__seed={seed}")
+
+
+def seed_done(spec: Spec, c: Cell, d: str, seed: int) -> bool:
+    done = os.path.join(d, DONE)
+    return os.path.isfile(done) and rundir.read_json(done).get("argv") == spec.argv(c, d, seed)
+
+
+def programs(spec: Spec, out: str):
+    """(folder, cells, argv, seed, done) of every program: one per group of cells, or with
+    split_seeds one per cell and seed."""
+    if not spec.split_seeds:
+        for folder, cells in spec.groups():
+            d = os.path.join(out, "cells", folder)
+            yield d, cells, spec.group_argv(cells, d), None, all(cell_done(out, spec, c) for c in cells)
+        return
+    whole = {c: cell_done(out, spec, c) for c in spec.cells()}
+    for s in range(spec.seed, spec.seed + spec.seeds):  # seed by seed: every cell has a seed early
+        for c in spec.cells():
+            d = seed_dir(out, c, s)
+            yield d, [c], spec.argv(c, d, s), s, whole[c] or seed_done(spec, c, d, s)
+
+
+def merge_seeds(spec: Spec, out: str, c: Cell) -> None:
+    """split_seeds: once every seed of ``c`` is done, their rows into the cell's folder, as
+    if its seeds had run in one program (its config: the first seed's, num_seeds and seed
+    the spec's; ``seed_runs`` naming the folders)."""
+    runs = [seed_dir(out, c, s) for s in range(spec.seed, spec.seed + spec.seeds)]
+    d = cell_dir(out, c)
+    os.makedirs(d, exist_ok=True)
+    for name in ("metrics.jsonl", "queries.jsonl"):
+        rows = [json.loads(ln) for r in runs for ln in rundir.read_lines(os.path.join(r, name))]
+        rundir.write_jsonl(os.path.join(d, name), sorted(rows, key=lambda x: (x.get("chunk", 0), x["seed"])))
+    cfg = rundir.read_json(os.path.join(runs[0], "config.json"))
+    cfg["run"].update(num_seeds=spec.seeds, seed=spec.seed, logdir=d)
+    cfg["seed_runs"] = runs
+    rundir.write_json(os.path.join(d, "config.json"), cfg)
+    rundir.write_json(os.path.join(d, DONE), {"argv": spec.argv(c, d), "seed_runs": runs})
+
+
 def plan(spec: Spec, out: str) -> list[Step]:
     """Every program of ``spec`` with what to do, every argv checked as ``goaljax.train``
     would check it (one line, nothing compiled)."""
     from goaljax import train
 
     steps = []
-    for folder, cells in spec.groups():
-        d = os.path.join(out, "cells", folder)
-        argv = spec.group_argv(cells, d)
-        if all(cell_done(out, spec, c) for c in cells):
-            steps.append(Step(cells, d, argv, "done"))
+    for d, cells, argv, seed, done in programs(spec, out):
+        if done:
+            steps.append(Step(cells, d, argv, "done", seed))
             continue
         if rundir.latest_checkpoint(d) is not None and os.path.isfile(os.path.join(d, "config.json")):
             action = "resume"
@@ -395,7 +448,7 @@ def plan(spec: Spec, out: str) -> list[Step]:
             raise SpecError(f"cell {cells[0].key}: {e}")
         except SystemExit:
             raise SpecError(f"cell {cells[0].key}: python -m goaljax.train rejected {' '.join(argv)}")
-        steps.append(Step(cells, d, check, action))
+        steps.append(Step(cells, d, check, action, seed))
     return steps
 
 
@@ -438,10 +491,11 @@ def main(argv=None) -> int:
         print(f"error: {a.spec}: {e}", file=sys.stderr)
         return 2
     todo = [s for s in steps if s.action != "done"]
-    n_cells = sum(len(s.cells) for s in steps)
-    n_todo = sum(len(s.cells) for s in todo)
+    n_cells = len(spec.cells())
+    n_done = sum(cell_done(out, spec, c) for c in spec.cells())
     batched = sum(1 for s in steps if len(s.cells) > 1)
-    print(f"{spec.name}: {n_cells} cells ({n_cells - n_todo} done, {n_todo} to run) in {out}"
+    print(f"{spec.name}: {n_cells} cells ({n_done} done, {n_cells - n_done} to run"
+          + (f"; {len(todo)} of their {len(steps)} one-seed programs" if spec.split_seeds else "") + f") in {out}"
           + (f"; {batched} batched program(s) of several cells" if batched else ""), file=sys.stderr)
     if a.dry_run:
         for s in steps:
@@ -451,13 +505,17 @@ def main(argv=None) -> int:
 
     failed = []
     for i, s in enumerate([] if a.table_only else todo):
-        print(f"[{i + 1}/{len(todo)}] {s.key} ({s.action})", file=sys.stderr, flush=True)
+        seed = "" if s.seed is None else f" seed {s.seed}"
+        print(f"[{i + 1}/{len(todo)}] {s.key}{seed} ({s.action})", file=sys.stderr, flush=True)
         if s.action == "restart":  # kept beside it, not deleted
             k = 1
             while os.path.exists(f"{s.d}.unfinished-{k}"):
                 k += 1
             os.replace(s.d, f"{s.d}.unfinished-{k}")
         code = train.main(s.argv)
+        if code in STOPPED:  # the run was stopped by a signal (with a checkpoint): so is the sweep
+            print(f"sweep stopped at {s.key}; run the same command again to go on", file=sys.stderr)
+            return code
         if code != 0:
             failed.append((s, code))
             continue
@@ -465,7 +523,10 @@ def main(argv=None) -> int:
             split_batched(spec, out, s)
         else:
             c = s.cells[0]
-            rundir.write_json(os.path.join(s.d, DONE), {"argv": spec.argv(c, s.d)})
+            rundir.write_json(os.path.join(s.d, DONE), {"argv": spec.argv(c, s.d, s.seed)})
+            if s.seed is not None and all(seed_done(spec, c, seed_dir(out, c, k), k)
+                                          for k in range(spec.seed, spec.seed + spec.seeds)):
+                merge_seeds(spec, out, c)
     results = {}
     for c in spec.cells():
         if cell_done(out, spec, c):

@@ -200,3 +200,41 @@ def test_a_batched_grid_gives_the_cells_run_one_by_one(tmp_path, capsys):
     assert t(batched)[-1] == t(alone)[-1]  # the lambda2 = 3.0 row
     assert sweep.main([spec, "--out", batched]) == 0  # rerun: nothing to do
     assert "2 cells (2 done, 0 to run)" in capsys.readouterr().err
+
+
+@pytest.mark.timeout(600)
+def test_split_seeds_run_one_program_per_seed_and_merge_as_one(tmp_path, capsys):
+    """split_seeds: each seed its own program (its own folder, resumable alone); once all are
+    done the cell holds their rows as if its seeds had run in one program."""
+    whole, split = str(tmp_path / "whole"), str(tmp_path / "split")
+    assert sweep.main([write(tmp_path, BASE, "w.toml"), "--out", whole]) == 0
+    spec = write(tmp_path, "split_seeds = true\n" + BASE, "sp.toml")
+    assert sweep.main([spec, "--out", split, "--dry_run"]) == 0
+    out = capsys.readouterr()
+    assert "2 of their 2 one-seed programs" in out.err and out.out.count("--num_seeds 1") == 2
+    assert sweep.main([spec, "--out", split]) == 0
+    assert sorted(os.listdir(os.path.join(split, "cells"))) == ["point2d", "point2d__seed=0", "point2d__seed=1"]
+    rows = lambda d: [json.loads(ln) for ln in open(os.path.join(d, "cells", "point2d", "metrics.jsonl"))]
+    a, b = rows(whole), rows(split)
+    assert [(r["seed"], r["env_steps"]) for r in a] == [(r["seed"], r["env_steps"]) for r in b]
+    for x, y in zip(a, b):
+        assert x["critic_loss"] == pytest.approx(y["critic_loss"], rel=1e-3), (x, y)
+        assert x["success_rate"] == y["success_rate"]
+    cfg = json.load(open(os.path.join(split, "cells", "point2d", "config.json")))
+    assert cfg["run"]["num_seeds"] == 2 and len(cfg["seed_runs"]) == 2
+    t = lambda d: open(os.path.join(d, "table.md")).read().splitlines()
+    assert t(whole)[-1] == t(split)[-1]
+    capsys.readouterr()
+    assert sweep.main([spec, "--out", split]) == 0  # rerun: nothing to do
+    assert "1 cells (1 done, 0 to run; 0 of their 2" in capsys.readouterr().err
+
+
+@pytest.mark.timeout(120)
+def test_a_run_stopped_by_a_signal_stops_the_sweep(tmp_path, capsys, monkeypatch):
+    """SIGTERM stops the run at a chunk with a checkpoint (exit 143): the sweep stops there
+    too instead of starting the next cell."""
+    spec = write(tmp_path, BASE + "[grid]\nn_batches = [2, 4]\n")
+    ran = []
+    monkeypatch.setattr(train, "main", lambda argv: ran.append(argv) or 143)
+    assert sweep.main([spec, "--out", str(tmp_path / "out")]) == 143
+    assert len(ran) == 1 and "sweep stopped at point2d: n_batches=2" in capsys.readouterr().err
