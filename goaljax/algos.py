@@ -29,20 +29,34 @@ def demonstrator_for(cfg: Config, env) -> Callable:
     return expert.noisy(expert.resolve(cfg.env.task, g.expert, env=env), g.demo_noise_prob, g.demo_noise_std)
 
 
-def build_trainer(cfg: Config, env, demonstrator: Optional[Callable] = None):
+def file_demos(cfg: Config, env):
+    """The ``--demos`` file's demonstrator (goaljax.demofile.FileDemos), or None; its
+    arrays are checked against ``env`` here, before anything compiles (DemoFileError)."""
+    from goaljax import demofile
+
+    if cfg.goal.demos is None:
+        return None
+    return demofile.FileDemos(demofile.load(cfg.goal.demos, env)[0], cfg.goal.demos)
+
+
+def build_trainer(cfg: Config, env, demonstrator: Optional[Callable] = None, host_queries: bool = False):
     """The trainer ``cfg.run.algo`` names; for those with demonstrations, ``demonstrator``
-    (``(obs, goal, key) -> action``) defaults to ``demonstrator_for(cfg, env)``."""
+    (``(obs, goal, key) -> action``) defaults to ``demonstrator_for(cfg, env)``, or to the
+    ``--demos`` file's episodes for those that collect demos up front; ``host_queries``:
+    GoAL's queries are answered outside the graph (goaljax.teach)."""
     base = make_trainer(cfg, env)
     cfg, env = base.cfg, base.env  # defaults resolved; with --goal_split, the training half's goals
     algo = cfg.run.algo
     if not needs_demonstrator(algo):
         return base
+    given = file_demos(cfg, env)
     if demonstrator is None:
-        demonstrator = demonstrator_for(cfg, env)
+        demonstrator = given if given is not None and algo != "goal" else demonstrator_for(cfg, env)
     if algo == "goal":
         from goaljax.goal import make_goal_trainer
 
-        return make_goal_trainer(env, base, demonstrator)
+        return make_goal_trainer(env, base, demonstrator, host_queries,
+                                 None if given is None else given.episodes())
     if algo == "goalgail":
         from goaljax.goalgail import make_goalgail_trainer
 

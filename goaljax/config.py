@@ -7,6 +7,7 @@ into ``--flags`` with the defaults shown in ``--help``.
 from __future__ import annotations
 
 import dataclasses
+import os
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -163,6 +164,9 @@ class GoalConfig:
     demo_noise_std: float = _f(0.03, "imperfect demonstrator: noise std sigma")
     num_demos: Optional[int] = _f(None, "ddpg_demo, goalgail, dqfd: demonstrations collected up front (default: the task's "
                                          "recipe)", recipe=True)
+    demos: Optional[str] = _f(None, "a demo file (python -m goaljax.teach record): ddpg_demo, goalgail and dqfd "
+                                    "replay its episodes instead of collecting --num_demos from the expert; goal "
+                                    "starts Omega with them (its queries still go to --expert)")
     demo_batch: int = _f(128, "ddpg_demo, goalgail: demo rows per update (baselines demo_batch_size; dqfd's "
                               "prioritized replay sets its own share)")
     demo_in_batch: Optional[bool] = _f(None, "ddpg_demo: the demo rows (HER-relabeled) are part of every DDPG "
@@ -274,7 +278,7 @@ def resolve_defaults(cfg: Config) -> Config:
                             query_spread=pick(g.query_spread, max(cfg.run.total_env_steps // 2, 1)),
                             imitator_train_dropout=pick(g.imitator_train_dropout,
                                                         g.dropout if g.confidence == "bayesian" else 0.0),
-                            num_demos=pick(g.num_demos, r["num_demos"]))
+                            num_demos=pick(g.num_demos, demo_file_count(g.demos) or r["num_demos"]))
     return dataclasses.replace(cfg, env=e, ddpg=d, goal=g)
 
 
@@ -457,8 +461,29 @@ def validate_baselines(cfg: Config) -> None:
                           "be drawn again)")
 
 
+def demo_file_count(path: Optional[str]) -> int:
+    """The number of demos in a ``--demos`` file (0 without one); ConfigError if unreadable
+    (its shapes are checked against the task's env when the trainer is built)."""
+    if path is None:
+        return 0
+    import numpy as np
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return int(z["ok"].shape[0])
+    except (OSError, ValueError, KeyError, EOFError) as e:
+        why = "no such file" if not os.path.isfile(path) else f"not a demo file ({type(e).__name__})"
+        raise ConfigError(f"--demos {path}: {why}")
+
+
 def validate_goal(cfg: Config) -> None:
     g = cfg.goal
+    if g.demos is not None:
+        if cfg.run.algo not in ("goal", "ddpg_demo", "goalgail", "dqfd"):
+            raise ConfigError(f"--demos is for goal, ddpg_demo, goalgail and dqfd, not --algo {cfg.run.algo}")
+        n = demo_file_count(g.demos)
+        if cfg.run.algo != "goal" and g.num_demos != n:
+            raise ConfigError(f"--num_demos {g.num_demos}: --demos {g.demos} holds {n} demos (drop --num_demos)")
     if g.confidence not in CONFIDENCES:
         raise ConfigError(f"unknown confidence {g.confidence!r}; valid: {', '.join(CONFIDENCES)}")
     if g.query_rule not in QUERY_RULES:

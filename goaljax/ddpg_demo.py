@@ -1,7 +1,7 @@
 """DDPG+Demo (Nair et al. 2018, as in openai/baselines' demo mode): ``--algo ddpg_demo``.
 
 The GoAL machinery without queries: Ω holds ``num_demos`` demonstrator episodes
-collected up front, from fresh resets. In baselines' demo mode (the default) the last
+collected up front, from fresh resets (or, with ``--demos FILE``, the file's episodes). In baselines' demo mode (the default) the last
 ``demo_batch`` rows of every DDPG minibatch are HER-relabeled demo transitions (critic
 and Q term included), the normalizers see the demos first, and the actor gets a
 behaviour-cloning loss summed over the demo rows that pass Nair's Q-filter
@@ -20,6 +20,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from goaljax import replay
+from goaljax.demofile import FileDemos
 from goaljax.demos import AroundDDPG, DemoBuffer, as_replay, demo_add, demo_init, demo_sample, q_filter
 from goaljax.trainer import TRACE_COUNT, Carry, Trainer, collect_metrics, knob
 
@@ -41,8 +42,11 @@ class DemoTrainer(AroundDDPG):
         k_b, _, k_d = jax.random.split(key, 3)  # the middle key was the imitator's (unused here)
         base = self.base.init(k_b, knobs)
         om = demo_init(self.num_demos, e.episode_length, e.observation_size, e.goal_size, e.action_size)
-        s = jax.vmap(e.reset)(jax.random.split(k_d, self.num_demos))
-        eps, ok = self.demo_rollout(s, jax.random.fold_in(k_d, 1), base.knobs)
+        if isinstance(self.demonstrator, FileDemos):  # --demos FILE: its episodes, the same for every seed
+            eps, ok = self.demonstrator.episodes()
+        else:
+            s = jax.vmap(e.reset)(jax.random.split(k_d, self.num_demos))
+            eps, ok = self.demo_rollout(s, jax.random.fold_in(k_d, 1), base.knobs)
         om = demo_add(om, eps, ok, jnp.ones(self.num_demos, bool))
         if self.gc.demo_in_batch:  # baselines' init_demo_buffer(update_stats=True)
             base = self.base.normalize_on(base, eps, jax.random.fold_in(k_d, 2))

@@ -66,6 +66,7 @@ class GoalCarry:
     budget_left: jax.Array  # () int32
     owed: jax.Array  # () int32 imitator steps still owed
     recent: Optional["RecentScores"] = None  # --query_rule recent_quantile and paced only
+    pending: Optional[jax.Array] = None  # () int32 queries asked of a person, not yet answered (teach only)
 
 
 # ----- when to query: the recent-quantile and paced rules --------------------------------------
@@ -173,6 +174,11 @@ class GoalTrainer(AroundDDPG):
     imitator: Imitator
     threshold: float
     budget: int
+    # teach: queries are asked of a person outside the graph (host_queries: no in-graph
+    # demo; the request leaves in the metrics, its budget reserved, and the answer enters
+    # through ``answer``); seed_demos: a --demos file's demos in Ω from the start
+    host_queries: bool = False
+    seed_demos: Any = None  # (replay.Episodes, ok) or None
 
     @property
     def relative(self) -> bool:
@@ -185,11 +191,36 @@ class GoalTrainer(AroundDDPG):
         k_b, k_i, _ = jax.random.split(key, 3)
         base = self.base.init(k_b, knobs)
         ip = self.imitator.init(k_i, e.observation_size, e.goal_size)
-        om = demo_init(max(self.budget, 1), e.episode_length, e.observation_size, e.goal_size, e.action_size)
+        n_seed = 0 if self.seed_demos is None else int(self.seed_demos[1].shape[0])
+        om = demo_init(max(self.budget + n_seed, 1), e.episode_length, e.observation_size, e.goal_size,
+                       e.action_size)
+        owed = jnp.zeros((), jnp.int32)
+        if n_seed:  # --demos FILE: Ω starts with them, the imitator owes their epochs
+            om = demo_add(om, *self.seed_demos, jnp.ones(n_seed, bool))
+            owed = self.owed_for(om, n_seed)
         prio = jnp.ones((self.cfg.ddpg.buffer_episodes, e.episode_length + 1), jnp.float32)
         recent = recent_init(self.gc.query_window) if self.gc.query_rule in ("recent_quantile", "paced") else None
+        pending = jnp.zeros((), jnp.int32) if self.host_queries else None
         return GoalCarry(base, ip, self.imitator.tx.init(ip), om, prio, jnp.asarray(self.budget, jnp.int32),
-                         jnp.zeros((), jnp.int32), recent)
+                         owed, recent, pending)
+
+    def owed_for(self, om: DemoBuffer, n_new):
+        """Imitator steps owed for ``n_new`` new demos in Ω: ``imitator_epochs`` epochs of
+        Ω (as it is now) each (Sec. 5.1: the imitator is fine-tuned on every new demo)."""
+        per = self.gc.imitator_epochs * jnp.ceil(demo_entries(om, self.window) / self.gc.imitator_batch)
+        return jnp.where(n_new > 0, per.astype(jnp.int32) * n_new, 0)
+
+    def answer(self, c: GoalCarry, eps: replay.Episodes, ok, mask) -> GoalCarry:
+        """A person's answers to host queries (one seed's carry): the demos whose ``mask``
+        is set enter Ω and owe the imitator their epochs; each answered or declined query
+        leaves ``pending`` (a declined one is given back to the budget by ``decline``)."""
+        n = mask.sum().astype(jnp.int32)
+        om = demo_add(c.omega, eps, ok, mask)
+        return c.replace(omega=om, owed=c.owed + self.owed_for(om, n), pending=c.pending - n)
+
+    def decline(self, c: GoalCarry, n) -> GoalCarry:
+        """``n`` host queries declined or unanswered: the budget gets them back."""
+        return c.replace(budget_left=c.budget_left + n, pending=c.pending - n)
 
     # ----- imitator --------------------------------------------------------------------
     def train_imitator(self, c: GoalCarry, key):
@@ -278,12 +309,14 @@ class GoalTrainer(AroundDDPG):
         trigger = cf[order] & (C_eff[order] >= thr) & (r < c.budget_left)  # C = +inf passes any t_qry
         ep = cand[order]
         phys = jax.tree.map(lambda x: x[ep], s_T.init_physics)
-        s0 = jax.vmap(e.reset_to)(phys, eps.g[ep])
-        demo, ok = self.demo_rollout(s0, k_demo, c.base.knobs)
         nq = trigger.sum().astype(jnp.int32)
-        om = demo_add(c.omega, demo, ok, trigger)
-        owed_new = jnp.where(nq > 0, gc.imitator_epochs * jnp.ceil(
-            demo_entries(om, self.window) / gc.imitator_batch).astype(jnp.int32) * nq, 0)
+        if self.host_queries:  # asked outside the graph: the request leaves in the metrics, its budget reserved
+            ok, om, owed_new = jnp.zeros(cap, jnp.float32), c.omega, jnp.zeros((), jnp.int32)
+        else:
+            s0 = jax.vmap(e.reset_to)(phys, eps.g[ep])
+            demo, ok = self.demo_rollout(s0, k_demo, c.base.knobs)
+            om = demo_add(c.omega, demo, ok, trigger)
+            owed_new = self.owed_for(om, nq)
         queried_c = jnp.zeros(n_cand, bool).at[order].set(trigger)
         m = {"queries": nq,
              "conf_queried_sum": jnp.sum(jnp.where(queried_c & finite, C, 0.0)),
@@ -295,6 +328,9 @@ class GoalTrainer(AroundDDPG):
              "query_goals": eps.g[ep], "query_mask": trigger, "query_c": C[order], "query_ok": ok,
              "query_threshold": jnp.asarray(thr, jnp.float32),
              "conf_omega": jnp.where(c.omega.size > 0, c_omega, jnp.nan).astype(jnp.float32)}
+        if self.host_queries:
+            m["query_physics"] = phys
+            c = c.replace(pending=c.pending + nq)
         c = c.replace(omega=om, budget_left=c.budget_left - nq, owed=c.owed + owed_new)
         if c.recent is not None:  # decided on earlier scores; this iteration's join them now
             c = c.replace(recent=recent_push(c.recent, C, finite))
@@ -386,9 +422,13 @@ class GoalTrainer(AroundDDPG):
         return self.chunk_of(c, lambda c: {"queries_used": self.budget - c.budget_left})
 
 
-def make_goal_trainer(env, base: Trainer, demonstrator: Callable) -> GoalTrainer:
-    """GoAL around ``base`` (whose config has its defaults resolved: config.resolve_defaults)."""
+def make_goal_trainer(env, base: Trainer, demonstrator: Callable, host_queries: bool = False,
+                      seed_demos=None) -> GoalTrainer:
+    """GoAL around ``base`` (whose config has its defaults resolved: config.resolve_defaults);
+    ``host_queries``: a person answers the queries (goaljax.teach); ``seed_demos``:
+    (Episodes, ok) that Ω starts with (``--demos``)."""
     gc = base.cfg.goal
     imitator = Imitator.make(gc.confidence, gc.imitator_hidden, gc.imitator_layers, env.action_size,
                              gc.imitator_lr, gc.dropout, gc.num_dropout_masks, gc.imitator_train_dropout)
-    return GoalTrainer(base, demonstrator, imitator, float(gc.query_threshold), int(gc.query_budget))
+    return GoalTrainer(base, demonstrator, imitator, float(gc.query_threshold), int(gc.query_budget),
+                       host_queries, seed_demos)

@@ -98,7 +98,15 @@ def resolve(argv=None) -> Config:
         if r.coordinator is not None:  # before any other JAX call
             sharding.initialize(r.coordinator, r.num_processes, r.process_id, r.coordinator_timeout)
         sharding.device_count(r.devices, r.num_seeds * len(grid_members(cfg)))  # ConfigError: too many, uneven
-    if needs_demonstrator(cfg.run.algo):
+    if cfg.goal.demos is not None:  # its shapes against the task's env, before any compile
+        from goaljax import demofile
+        from goaljax.envs import make
+
+        try:
+            demofile.load(cfg.goal.demos, make(cfg.env.task, cfg.env.physics, model=cfg.env.model))
+        except demofile.DemoFileError as e:
+            raise ConfigError(str(e))
+    if needs_demonstrator(cfg.run.algo) and (cfg.goal.demos is None or cfg.run.algo == "goal"):
         from goaljax import expert
 
         try:  # reads the expert's files only: a missing one fails here, before any compile
@@ -185,16 +193,20 @@ class _Open:
             self.mngr = None
 
 
-def run(cfg: Config) -> int:
+def run(cfg: Config, hook=None) -> int:
+    """Train ``cfg``; ``hook`` (goaljax.teach's): the trainer's GoAL queries are answered
+    outside the graph, ``hook.start(carry) -> carry`` once the carry is ready and
+    ``hook.after_chunk(carry, metrics, chunk, env_steps) -> carry`` after each chunk's logs
+    (before its checkpoint)."""
     res = _Open()
     with rundir.quiet_closed_loops():
         try:
-            return _run(cfg, res)
+            return _run(cfg, res, hook)
         finally:
             res.close()
 
 
-def _run(cfg: Config, res: _Open) -> int:
+def _run(cfg: Config, res: _Open, hook=None) -> int:
     import jax
     import numpy as np
 
@@ -209,7 +221,7 @@ def _run(cfg: Config, res: _Open) -> int:
     say = (lambda *a: print(*a, file=sys.stderr, flush=True)) if primary else (lambda *a: None)
     env = make(e.task, e.physics, model=e.model, num_threads=e.num_threads)
     members = [(vals, s) for vals in grid_members(cfg) for s in range(r.seed, r.seed + r.num_seeds)]
-    tr = build_trainer(grid_build_config(cfg, members[0][0]), env)
+    tr = build_trainer(grid_build_config(cfg, members[0][0]), env, host_queries=hook is not None)
     goal_algo = needs_demonstrator(r.algo)
     per_iter = e.num_envs * env.episode_length
     n_chunks = math.ceil(math.ceil(r.total_env_steps / per_iter) / r.eval_every)
@@ -273,6 +285,8 @@ def _run(cfg: Config, res: _Open) -> int:
         say(f"resumed {d} at chunk {start_chunk} ({at})")
     else:
         carry, history = init(*args), {s: [] for s in seeds}
+    if hook is not None:
+        carry = hook.start(tr, env, carry, seeds, per_iter)
     # said once the run is sure to start (a bad resume stays a one-line error)
     rr = ratio["recipe"]
     say(f"updates: {cfg.ddpg.n_batches} of batch {cfg.ddpg.batch_size} per iteration of {e.num_envs} envs x "
@@ -342,7 +356,9 @@ def _run(cfg: Config, res: _Open) -> int:
                             for k, v in row.items():
                                 if k not in ("seed", "env_steps", "chunk", "iteration", "grid") and v is not None:
                                     res.tb.add_scalar(f"seed{s}/{k}", v, steps)
-                if r.algo == "goal" and primary:
+                if hook is not None:  # a person's answers enter the carry before it is saved
+                    carry = hook.after_chunk(carry, m, ci, steps)
+                elif r.algo == "goal" and primary:
                     _write_queries(os.path.join(d, QUERIES), m, seeds, ci, r.eval_every, per_iter)
                 episodes = len(seeds) * r.eval_every * e.num_envs
                 rate = float(faults.sum()) / episodes
