@@ -465,6 +465,7 @@ class Teacher:
     """goaljax.train's hook: queries out to the Broker at each chunk's end, answers in."""
 
     SLOTS = 4  # answers applied per compiled call (more are applied in several calls)
+    prog = "python -m goaljax.teach"  # what resumes a teach run (goaljax.train's messages say it)
 
     def __init__(self, broker: Broker, tc: TeachConfig, logdir: str):
         self.broker, self.tc, self.logdir = broker, tc, logdir
@@ -507,7 +508,7 @@ class Teacher:
                 self._by_expert(q)
             else:
                 self.broker.give_back(q)
-        carry = self.apply(carry, self.broker.take_answers())
+        carry = self.apply(carry, self.broker.take_answers(), ci + 1)
         with self.broker.lock:
             st = self.broker.stats
             st["env_steps"] = steps
@@ -527,9 +528,11 @@ class Teacher:
         self.broker.answered_by_expert(q, {"obs": np.asarray(eps.obs), "ag": np.asarray(eps.ag),
                                            "g": np.asarray(eps.g), "u": np.asarray(eps.u), "ok": float(ok)})
 
-    def apply(self, carry, answers: list):
+    def apply(self, carry, answers: list, chunk: int):
         """Each answer into its seed's carry: demos through ``GoalTrainer.answer``, declined
-        or unanswered queries through ``decline``; each logged to queries.jsonl."""
+        or unanswered queries through ``decline``; each logged to queries.jsonl under the
+        ``chunk`` whose checkpoint first holds it (a resume from an earlier one drops the
+        line with the answer)."""
         import jax.numpy as jnp
         import numpy as np
 
@@ -545,7 +548,7 @@ class Teacher:
                 declines[i] += 1
             else:
                 demos[i].append(ep)
-            self._log(q, ep, who, secs)
+            self._log(q, ep, who, secs, chunk)
         if declines.any():
             carry = self._decline(carry, jnp.asarray(declines))
         while any(demos):
@@ -563,10 +566,11 @@ class Teacher:
             carry = self._answer(carry, eps, stack("ok"), mask)
         return carry
 
-    def _log(self, q: Query, ep, who: str, secs: float) -> None:
+    def _log(self, q: Query, ep, who: str, secs: float, chunk: int) -> None:
         from goaljax.rundir import QUERIES
 
-        row = {"seed": q.seed, "chunk": q.chunk, "iteration": q.iteration, "env_steps": q.env_steps,
+        row = {"seed": q.seed, "chunk": chunk, "raised_in_chunk": q.chunk, "iteration": q.iteration,
+               "env_steps": q.env_steps,
                "goal": [round(float(x), 5) for x in q.goal], "c": q.c, "threshold": q.threshold,
                "answered_by": None if ep is None else who, "declined": ep is None,
                "demo_success": None if ep is None else bool(ep["ok"] > 0.5),
@@ -618,6 +622,8 @@ def teach_main(argv) -> int:
     defaults = [] if "--query_rule" in given else ["--query_rule", "paced"]  # a person's time, spread out
     if "--num_seeds" not in given:
         defaults += ["--num_seeds", "1"]
+    if "--resume" in given:  # the run's own settings
+        defaults = []
     try:
         cfg = train.resolve(["--algo", "goal", *defaults, *rest])
         if cfg.env.task not in TASKS:
@@ -635,6 +641,9 @@ def teach_main(argv) -> int:
           file=sys.stderr, flush=True)
     try:
         rc = train.run(cfg, Teacher(broker, tc, cfg.run.logdir))
+    except KeyboardInterrupt:  # before the run's own handling is installed (while compiling, restoring)
+        print(f"{train.fresh_line()}interrupted before training began", file=sys.stderr)
+        rc = 130
     finally:
         with broker.lock:
             broker.stats["done"] = True

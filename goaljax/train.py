@@ -316,7 +316,8 @@ def _run(cfg: Config, res: _Open, hook=None) -> int:
     progress = Progress(total, len(seeds))
     start_steps = start_chunk * r.eval_every * per_iter
     faults_said = False
-    resume_cmd = f"python -m goaljax.train --resume {d}"
+    prog = getattr(hook, "prog", "python -m goaljax.train")  # what resumes this run
+    resume_cmd = f"{prog} --resume {d}"
     def now_msg(signum):
         last = rundir.latest_checkpoint(d)
         return (f"The last checkpoint is {last}; continue with {resume_cmd}" if last is not None
@@ -411,7 +412,7 @@ def _run(cfg: Config, res: _Open, hook=None) -> int:
             say(f"{fresh_line()}error: {rundir.write_failure(f'the metrics of {d}', ex, d)}")
             return 1
     res.close()
-    say(summary(d, seeds, time.time() - t0, n_chunks))
+    say(summary(d, seeds, time.time() - t0, n_chunks, prog))
     return 0
 
 
@@ -462,7 +463,7 @@ def disk_space_warning(d: str, free: int, size: int, buffer: int, keep: int):
             "that does not fit stops the run")
 
 
-def summary(d: str, seeds, sitting_s: float, n_chunks: int) -> str:
+def summary(d: str, seeds, sitting_s: float, n_chunks: int, prog: str = "python -m goaljax.train") -> str:
     """What a run left and where, printed when it ends (read back from its files)."""
     hist = {s: [] for s in seeds}
     last_steps, ckpt = 0, rundir.latest_checkpoint(d)
@@ -480,7 +481,7 @@ def summary(d: str, seeds, sitting_s: float, n_chunks: int) -> str:
                  f"checkpoint {ckpt} of {n_chunks} in {os.path.join(d, CKPT)}, best policies {os.path.join(d, BEST)}")
     lines.append(f"  curves: python -m goaljax.plot {d} -o {os.path.join(d, 'curves.png')}")
     if ckpt is not None and ckpt < n_chunks:
-        lines.append(f"  continue: python -m goaljax.train --resume {d}")
+        lines.append(f"  continue: {prog} --resume {d}")
     return "\n".join(lines)
 
 

@@ -56,7 +56,8 @@ def test_defaults_resolved_once_per_task(task, budget, demos, gamma):
     assert cfg.ddpg.gamma == pytest.approx(gamma) and resolve_defaults(cfg) == cfg
     nulls = [(s, k) for s, part in cfg.to_dict().items() for k, v in part.items() if v is None]
     assert nulls == [("env", "model"), ("run", "grid"), ("run", "coordinator"), ("run", "stop_success"), ("run", "time_limit"),
-                     ("run", "logdir"), ("run", "resume"), ("run", "resume_step")]  # None there means "not set", not "decided later"
+                     ("run", "logdir"), ("run", "resume"), ("run", "resume_step"),
+                     ("goal", "demos")]  # None there means "not set", not "decided later"
 
 
 @pytest.mark.parametrize("task,envs,updates", [("hand_block", 512, 539), ("fetch_push", 8, 8), ("fetch_push", 38, 40),
