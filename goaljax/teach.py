@@ -102,6 +102,8 @@ class Scene:
 
         if task not in TASKS:
             raise TeachError(f"--task {task}: a person can drive {', '.join(TASKS)}")
+        if not (16 <= width <= 4096 and 16 <= height <= 4096):
+            raise TeachError(f"--frame_width/--frame_height must be in [16, 4096] pixels, got {width} x {height}")
         self.env = make(task, physics, model=model, num_threads=1)
         self.task, self.width, self.height = task, width, height
         self.step = jax.jit(self.env.step)
@@ -157,6 +159,8 @@ class Scene:
 
         m = self.env.spec.model
         if self._renderer is None:
+            g = m.vis.global_  # the offscreen buffer must hold the frame (this scene's own model)
+            g.offwidth, g.offheight = max(g.offwidth, self.width), max(g.offheight, self.height)
             try:
                 self._renderer = mujoco.Renderer(m, self.height, self.width)
             except Exception as e:  # noqa: BLE001 - no GL context: one line, what to install
@@ -503,7 +507,8 @@ class Teacher:
                                         goal=goals[i, k, j], physics=pick(phys, (i, k, j)),
                                         c=finite(cs[i, k, j]), threshold=finite(thr[i, k]))
         for q in self.broker.overdue(self.tc.answer_timeout):
-            self.broker.stats["timed_out"] += 1
+            with self.broker.lock:
+                self.broker.stats["timed_out"] += 1
             if self.tc.unanswered == "expert":
                 self._by_expert(q)
             else:

@@ -268,3 +268,21 @@ def test_browser_answers_and_declines_queries(tmp_path):
     rows = [json.loads(x) for x in open(os.path.join(d, "queries.jsonl"))]
     assert [r["answered_by"] for r in rows[:2]] == ["person", None] and rows[1]["declined"]
     assert rows[0]["demo_success"] and rows[0]["steps_driven"] == len(keys)
+
+
+@pytest.mark.timeout(600)
+def test_unanswered_queries_go_to_the_expert_and_training_goes_on(tmp_path):
+    """Nobody at the page: each query times out and, with --unanswered expert, the expert
+    demonstrates it from the same initial state; the demos reach Ω and the run finishes."""
+    d = str(tmp_path / "run")
+    r = run_cli("--task", "point2d", "--expert", "scripted", "--eval_every", "1", "--eval_episodes", "10",
+                "--query_budget", "3", "--total_env_steps", "2400", "--answer_timeout", "0.001",
+                "--unanswered", "expert", "--logdir", d, timeout=500)
+    assert r.returncode == 0, r.stderr
+    rows = [json.loads(x) for x in open(os.path.join(d, "queries.jsonl"))]
+    assert rows and all(x["answered_by"] == "expert" and not x["declined"] for x in rows)
+    assert all(x["demo_success"] for x in rows)  # the scripted point2d expert reaches every goal
+    assert all(x["chunk"] >= x["raised_in_chunk"] for x in rows)  # applied at that boundary or a later one
+    assert "by the expert" in r.stderr and f"{len(rows)} by the expert" in r.stderr
+    last = [json.loads(x) for x in open(os.path.join(d, "metrics.jsonl"))][-1]
+    assert last["env_steps"] == 2400 and last["queries_used"] <= 3
