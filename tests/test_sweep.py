@@ -238,3 +238,17 @@ def test_a_run_stopped_by_a_signal_stops_the_sweep(tmp_path, capsys, monkeypatch
     monkeypatch.setattr(train, "main", lambda argv: ran.append(argv) or 143)
     assert sweep.main([spec, "--out", str(tmp_path / "out")]) == 143
     assert len(ran) == 1 and "sweep stopped at point2d: n_batches=2" in capsys.readouterr().err
+
+
+@pytest.mark.timeout(300)
+def test_every_shipped_spec_plans(tmp_path):
+    """Each spec in experiments/sweeps loads and every one of its programs passes
+    goaljax.train's checks (nothing runs), so a renamed flag cannot rot a paper table."""
+    root = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "experiments", "sweeps")
+    specs = sorted(f for f in os.listdir(root) if f.endswith(".toml"))
+    assert len(specs) >= 10
+    for f in specs:
+        spec = sweep.load_spec(os.path.join(root, f))
+        steps = sweep.plan(spec, str(tmp_path / f))
+        assert steps and all(s.action == "run" for s in steps), f
+        assert len(steps) == (len(spec.cells()) * spec.seeds if spec.split_seeds else len(spec.groups())), f
