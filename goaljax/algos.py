@@ -55,8 +55,7 @@ def build_trainer(cfg: Config, env, demonstrator: Optional[Callable] = None, hos
     if algo == "goal":
         from goaljax.goal import make_goal_trainer
 
-        return make_goal_trainer(env, base, demonstrator, host_queries,
-                                 None if given is None else given.episodes())
+        return make_goal_trainer(env, base, demonstrator, host_queries, given)
     if algo == "goalgail":
         from goaljax.goalgail import make_goalgail_trainer
 

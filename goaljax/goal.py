@@ -178,7 +178,7 @@ class GoalTrainer(AroundDDPG):
     # demo; the request leaves in the metrics, its budget reserved, and the answer enters
     # through ``answer``); seed_demos: a --demos file's demos in Ω from the start
     host_queries: bool = False
-    seed_demos: Any = None  # (replay.Episodes, ok) or None
+    seed_demos: Any = None  # a demofile.FileDemos or None
 
     @property
     def relative(self) -> bool:
@@ -191,12 +191,12 @@ class GoalTrainer(AroundDDPG):
         k_b, k_i, _ = jax.random.split(key, 3)
         base = self.base.init(k_b, knobs)
         ip = self.imitator.init(k_i, e.observation_size, e.goal_size)
-        n_seed = 0 if self.seed_demos is None else int(self.seed_demos[1].shape[0])
+        n_seed = 0 if self.seed_demos is None else self.seed_demos.n
         om = demo_init(max(self.budget + n_seed, 1), e.episode_length, e.observation_size, e.goal_size,
                        e.action_size)
         owed = jnp.zeros((), jnp.int32)
         if n_seed:  # --demos FILE: Ω starts with them, the imitator owes their epochs
-            om = demo_add(om, *self.seed_demos, jnp.ones(n_seed, bool))
+            om = demo_add(om, *self.seed_demos.episodes(), jnp.ones(n_seed, bool))
             owed = self.owed_for(om, n_seed)
         prio = jnp.ones((self.cfg.ddpg.buffer_episodes, e.episode_length + 1), jnp.float32)
         recent = recent_init(self.gc.query_window) if self.gc.query_rule in ("recent_quantile", "paced") else None
@@ -426,7 +426,7 @@ def make_goal_trainer(env, base: Trainer, demonstrator: Callable, host_queries: 
                       seed_demos=None) -> GoalTrainer:
     """GoAL around ``base`` (whose config has its defaults resolved: config.resolve_defaults);
     ``host_queries``: a person answers the queries (goaljax.teach); ``seed_demos``:
-    (Episodes, ok) that Ω starts with (``--demos``)."""
+    the ``--demos`` file (a demofile.FileDemos) whose episodes Ω starts with."""
     gc = base.cfg.goal
     imitator = Imitator.make(gc.confidence, gc.imitator_hidden, gc.imitator_layers, env.action_size,
                              gc.imitator_lr, gc.dropout, gc.num_dropout_masks, gc.imitator_train_dropout)

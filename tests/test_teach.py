@@ -196,6 +196,16 @@ def test_record_by_expert_feeds_ddpg_demo(tmp_path):
                         "--logdir", d], cwd=ROOT, capture_output=True, text=True, timeout=500)
     assert t.returncode == 0, t.stderr
     assert json.load(open(os.path.join(d, "config.json")))["goal"]["num_demos"] == 4
+    # GoAL starts Omega with the file's demos (its queries still go to the expert)
+    from goaljax import train
+    from goaljax.algos import build_trainer
+
+    cfg = train.resolve(["--task", "point2d", "--algo", "goal", "--expert", "scripted", "--demos", out,
+                         "--query_budget", "2"])
+    tr = build_trainer(cfg, env)
+    c = __import__("jax").jit(tr.init)(__import__("jax").random.PRNGKey(0))
+    assert int(c.omega.size) == 4 and c.omega.ok.shape == (6,) and int(c.owed) > 0
+    np.testing.assert_allclose(np.asarray(c.omega.data.u[:4]), arr["u"])
 
 
 @pytest.mark.timeout(600)
