@@ -635,6 +635,8 @@ def teach_main(argv) -> int:
             raise ConfigError(f"--task {cfg.env.task}: a person can drive {', '.join(TASKS)}")
         if cfg.run.grid is not None:
             raise ConfigError("--grid: a person answers one program's queries; run the grid with goaljax.train")
+        if cfg.run.coordinator is not None:
+            raise ConfigError("--coordinator: the teaching page serves one process's run; drop it")
         scene = Scene(cfg.env.task, cfg.env.physics, cfg.env.model, tc.frame_width, tc.frame_height)
         scene.check_rendering()
         lock = train.open_logdir(cfg)

@@ -195,9 +195,10 @@ class _Open:
 
 def run(cfg: Config, hook=None) -> int:
     """Train ``cfg``; ``hook`` (goaljax.teach's): the trainer's GoAL queries are answered
-    outside the graph, ``hook.start(carry) -> carry`` once the carry is ready and
-    ``hook.after_chunk(carry, metrics, chunk, env_steps) -> carry`` after each chunk's logs
-    (before its checkpoint)."""
+    outside the graph, ``hook.start(trainer, env, carry, seeds, env_steps_per_iteration)
+    -> carry`` once the carry is ready and ``hook.after_chunk(carry, metrics, chunk,
+    env_steps) -> carry`` after each chunk's logs (before its checkpoint); ``hook.prog``
+    is the command that resumes the run."""
     res = _Open()
     with rundir.quiet_closed_loops():
         try:
