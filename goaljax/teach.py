@@ -228,7 +228,7 @@ class Broker:
         self.answers: list = []  # (query, episode dict or None, who, seconds)
         self.next_id = 1
         self.stats = {"answered": 0, "declined": 0, "by_expert": 0, "timed_out": 0, "budget": budget,
-                      "queries_used": [], "env_steps": 0, "curve": [], "done": False, "message": ""}
+                      "queries_used": [], "env_steps": 0, "curve": [], "done": False}
         self.H = scene.env.episode_length
 
     # ----- trainer side --------------------------------------------------------------
@@ -497,6 +497,8 @@ class Teacher:
     def after_chunk(self, carry, m, ci, steps):
         import numpy as np
 
+        from goaljax.train import _finite  # queries.jsonl's rounding of C and t_qry
+
         mask = np.asarray(m["query_mask"])  # (S, K, cap)
         goals, cs, thr = np.asarray(m["query_goals"]), np.asarray(m["query_c"]), np.asarray(m["query_threshold"])
         phys = jax_host(m["query_physics"])
@@ -505,7 +507,7 @@ class Teacher:
                 it = ci * self.eval_every + int(k) + 1
                 self.broker.raise_query(seed=s, chunk=ci + 1, iteration=it, env_steps=it * self.per_iter,
                                         goal=goals[i, k, j], physics=pick(phys, (i, k, j)),
-                                        c=finite(cs[i, k, j]), threshold=finite(thr[i, k]))
+                                        c=_finite(cs[i, k, j]), threshold=_finite(thr[i, k]))
         for q in self.broker.overdue(self.tc.answer_timeout):
             with self.broker.lock:
                 self.broker.stats["timed_out"] += 1
@@ -541,10 +543,11 @@ class Teacher:
         import jax.numpy as jnp
         import numpy as np
 
+        from goaljax import demofile, replay
+
         if not answers:
             return carry
-        S, H = len(self.seeds), self.broker.H
-        env = self.tr.base.env
+        S, env = len(self.seeds), self.tr.base.env
         declines = np.zeros(S, np.int32)
         demos = [[] for _ in range(S)]
         for q, ep, who, secs in answers:
@@ -556,16 +559,12 @@ class Teacher:
             self._log(q, ep, who, secs, chunk)
         if declines.any():
             carry = self._decline(carry, jnp.asarray(declines))
+        # an empty slot: one demo's arrays, zeros (its mask is off)
+        blank = {k: np.zeros(shape[1:], np.float32) for k, shape in demofile.expected_shapes(env, 1).items()}
         while any(demos):
-            A = self.SLOTS
-            blank = {"obs": np.zeros((H + 1, env.observation_size), np.float32),
-                     "ag": np.zeros((H + 1, env.goal_size), np.float32), "g": np.zeros(env.goal_size, np.float32),
-                     "u": np.zeros((H, env.action_size), np.float32), "ok": 0.0}
-            batch = [[d.pop(0) if d else None for _ in range(A)] for d in demos]
+            batch = [[d.pop(0) if d else None for _ in range(self.SLOTS)] for d in demos]
             stack = lambda k: jnp.asarray(np.stack([np.stack([np.asarray((e or blank)[k], np.float32) for e in row])
                                                     for row in batch]))
-            from goaljax import replay
-
             eps = replay.Episodes(obs=stack("obs"), ag=stack("ag"), g=stack("g"), u=stack("u"))
             mask = jnp.asarray(np.asarray([[e is not None for e in row] for row in batch]))
             carry = self._answer(carry, eps, stack("ok"), mask)
@@ -595,13 +594,6 @@ def pick(tree, idx):
     import jax
 
     return jax.tree.map(lambda x: x[idx], tree)
-
-
-def finite(x):
-    import math
-
-    x = float(x)
-    return round(x, 6) if math.isfinite(x) else None
 
 
 # ----- the commands ---------------------------------------------------------------------------
