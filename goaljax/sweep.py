@@ -48,7 +48,8 @@ runs every cell alone.
 
 ``split_seeds = true`` runs each seed of a cell as its own program, in
 ``OUT/cells/<cell>__seed=<k>/`` (the first seed of every cell, then the second, ...), and merges their rows into the cell's folder once all are
-done (as if they had run in one program, to float rounding). Each program is then short
+done (as if they had run in one program, to float rounding); until then the table shows
+the seeds finished so far (``--table_only`` tabulates them without running anything). Each program is then short
 enough to finish in one sitting: a long sweep makes progress that outlives its
 checkpoints (a checkpoint holds the replay buffer, ~100 MB per seed; metrics are kept).
 """
@@ -313,11 +314,44 @@ def cell_result(d: str, kind: str, thr: float, column: str = "success_rate") -> 
 
     per_seed = {s: [(st, y) for st, y, _ in rows] for s, rows in plot.load_records(d, column).items()}
     vals = {s: seed_value(r, kind, thr) for s, r in per_seed.items()}
+    return with_stats(vals, max((r[-1][0] for r in per_seed.values() if r), default=0))
+
+
+def with_stats(vals: dict, env_steps: int) -> dict:
+    """{seed: value or None} -> the result: mean ± SD over the seeds that reached a value."""
     got = [v for v in vals.values() if v is not None]
     mean = sum(got) / len(got) if got else None
     sd = math.sqrt(sum((v - mean) ** 2 for v in got) / len(got)) if got else None
-    return {"per_seed": vals, "mean": mean, "sd": sd, "n": len(got), "seeds": len(vals),
-            "env_steps": max((r[-1][0] for r in per_seed.values() if r), default=0)}
+    return {"per_seed": vals, "mean": mean, "sd": sd, "n": len(got), "seeds": len(vals), "env_steps": env_steps}
+
+
+def merge_results(parts: list) -> dict:
+    """One cell's result from the results of its seeds' runs (split_seeds, not all done)."""
+    return with_stats({s: v for r in parts for s, v in r["per_seed"].items()},
+                      max((r["env_steps"] for r in parts), default=0))
+
+
+def finished_result(spec, out: str, c) -> typing.Optional[dict]:
+    """The cell's result over its finished seeds: all of them once the cell is done; with
+    split_seeds, before that, the seeds finished so far (``partial``: how many of how
+    many); None when nothing of it is finished."""
+    def of(dirs):
+        r = merge_results([cell_result(d, spec.metric, spec.threshold, spec.column) for d in dirs])
+        r["also"] = {k: merge_results([cell_result(d, k, spec.threshold, spec.column) for d in dirs])
+                     for k in spec.also}
+        return r
+
+    if cell_done(out, spec, c):
+        return of([cell_dir(out, c)])
+    if not spec.split_seeds:
+        return None
+    seeds = range(spec.seed, spec.seed + spec.seeds)
+    dirs = [seed_dir(out, c, k) for k in seeds if seed_done(spec, c, seed_dir(out, c, k), k)]
+    if not dirs:
+        return None
+    r = of(dirs)
+    r["partial"] = [len(dirs), spec.seeds]
+    return r
 
 
 def fmt(v, kind: str) -> str:
@@ -354,6 +388,8 @@ def table(spec: Spec, results: dict) -> str:
             lines.append(f"| {c.task} | {c.label} | not run | |" + " |" * len(also) + f" {paper} |")
             continue
         per = " / ".join(fmt(v, spec.metric) for v in r["per_seed"].values())
+        if "partial" in r:
+            per += f" ({r['partial'][0]} of {r['partial'][1]} seeds so far: {', '.join(map(str, r['per_seed']))})"
         extra = "".join(f" {summary(r['also'][k], k)} |" for k in spec.also)
         lines.append(f"| {c.task} | {c.label} | {summary(r, spec.metric)} | {per} |{extra} {paper} |")
     return "\n".join(lines) + "\n"
@@ -529,10 +565,9 @@ def main(argv=None) -> int:
                 merge_seeds(spec, out, c)
     results = {}
     for c in spec.cells():
-        if cell_done(out, spec, c):
-            d = cell_dir(out, c)
-            results[c.key] = cell_result(d, spec.metric, spec.threshold, spec.column)
-            results[c.key]["also"] = {k: cell_result(d, k, spec.threshold, spec.column) for k in spec.also}
+        r = finished_result(spec, out, c)
+        if r is not None:
+            results[c.key] = r
     os.makedirs(out, exist_ok=True)
     with open(os.path.join(out, "table.md"), "w") as f:
         f.write(table(spec, results))
@@ -541,7 +576,8 @@ def main(argv=None) -> int:
     from goaljax import plot
 
     for t in spec.tasks:
-        dirs = [cell_dir(out, c) for c in spec.cells() if c.task == t and c.key in results]
+        dirs = [cell_dir(out, c) for c in spec.cells()
+                if c.task == t and c.key in results and "partial" not in results[c.key]]
         if dirs:
             plot.main(dirs + ["-o", os.path.join(out, f"curves_{t}.png"), "--title", f"{spec.name}: {t}"])
     print(table(spec, results))

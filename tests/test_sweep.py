@@ -227,6 +227,16 @@ def test_split_seeds_run_one_program_per_seed_and_merge_as_one(tmp_path, capsys)
     capsys.readouterr()
     assert sweep.main([spec, "--out", split]) == 0  # rerun: nothing to do
     assert "1 cells (1 done, 0 to run; 0 of their 2" in capsys.readouterr().err
+    # before every seed is done, the table shows the finished ones, and says so
+    os.remove(os.path.join(split, "cells", "point2d", sweep.DONE))
+    os.remove(os.path.join(split, "cells", "point2d__seed=1", sweep.DONE))
+    assert sweep.main([spec, "--out", split, "--table_only"]) == 0
+    row = t(split)[-1]
+    only = lambda d: list(json.load(open(os.path.join(d, "results.json")))["results"].values())
+    seed0 = only(whole)[0]["per_seed"]["0"]
+    assert f"| {seed0:.2f} ± 0.00 | {seed0:.2f} (1 of 2 seeds so far: 0) |" in row, row
+    (res,) = only(split)
+    assert res["partial"] == [1, 2] and list(res["per_seed"]) == ["0"]
 
 
 @pytest.mark.timeout(120)
