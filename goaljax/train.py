@@ -207,6 +207,20 @@ def run(cfg: Config, hook=None) -> int:
             res.close()
 
 
+def package_versions() -> dict:
+    """The versions a run's numbers depend on (recorded in config.json: a rerun on other
+    versions is another experiment, not the same bits)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {}
+    for name in ("jax", "jaxlib", "mujoco", "numpy", "flax", "optax"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:  # pragma: no cover - all are dependencies
+            out[name] = None
+    return out
+
+
 def _run(cfg: Config, res: _Open, hook=None) -> int:
     import jax
     import numpy as np
@@ -238,7 +252,7 @@ def _run(cfg: Config, res: _Open, hook=None) -> int:
 
     d = r.logdir
     thr = stop_threshold(r)
-    meta = {"task": e.task, "physics": env.physics, "model": env.model, "jax": jax.__version__,
+    meta = {"task": e.task, "physics": env.physics, "model": env.model, **package_versions(),
             "update_ratio": ratio}
     snap_meta = {**meta, **policy_meta(cfg, env)}
     res.mngr = rundir.checkpoint_manager(d, keep=r.keep_checkpoints, create=True, clean=primary)

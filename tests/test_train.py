@@ -124,6 +124,9 @@ def test_num_seeds_run_in_one_program(tmp_path, capsys):
     assert len({r["critic_loss"] for r in rows}) == 3  # different seeds, different runs
     cfg = json.load(open(os.path.join(d, "config.json")))
     assert cfg["run"]["num_seeds"] == 3 and cfg["resolved"]["physics"] == "jax"
+    import mujoco
+
+    assert cfg["resolved"]["mujoco"] == mujoco.__version__ and cfg["resolved"]["jax"] == jax.__version__
     from goaljax import plot
 
     out = str(tmp_path / "c.png")
