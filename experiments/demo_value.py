@@ -24,7 +24,8 @@ GoAL would pick (highest C), the mean value (what a random pick gets on average)
 best value (an oracle's pick), and the replicate SD of a branch's success (how much of a
 value is training noise).
 
-    python -m experiments.demo_value [--confidence bayesian] [--seeds 5] [--demos 4]
+    python -m experiments.demo_value --confidence quantile --train_dropout 0 \
+        --out experiments/results/demo_value/results.jsonl
 """
 
 from __future__ import annotations
@@ -138,7 +139,8 @@ def compile_fns(a, tr):
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--confidence", default="bayesian", choices=["bayesian", "quantile"])
-    p.add_argument("--train_dropout", type=float, default=0.1, help="the imitator's training dropout (bayesian's 0.1 for all, as in the paced runs)")
+    p.add_argument("--train_dropout", type=float, default=0.1,
+                   help="the imitator's training dropout (0.1: bayesian's; quantile's own default is 0)")
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--demos", type=int, default=4, help="demos in Ω before the branch")
     p.add_argument("--warmup", type=int, default=8, help="iterations before the branch (>= --demos)")
