@@ -77,7 +77,7 @@ def run(a, tr, fns, seed: int) -> dict:
     mask = np.zeros((nb + 1, a.candidates), bool)
     mask[np.arange(nb), pad] = True
     masks = np.repeat(mask, a.replicates, 0)
-    reps = np.tile(np.arange(a.replicates), n + 1)
+    reps = np.tile(np.arange(a.replicates), nb + 1)  # one key index per row of masks
     succ = np.asarray(branch(c, demo, ok, jnp.asarray(masks), jnp.asarray(reps, jnp.int32), seed))  # (B, evals)
     succ = succ.reshape(nb + 1, a.replicates, -1)
     succ = np.concatenate([succ[:n], succ[nb:]])  # the padding dropped: n candidates, then no demo
