@@ -148,8 +148,9 @@ def open_logdir(cfg: Config) -> "rundir.RunLock":
 
 
 def held(history: dict, thr: float, k: int) -> bool:
-    """Every seed's last ``k`` evaluation successes are all >= thr (``history``: seed -> list)."""
-    return bool(history) and all(len(v) >= k and min(v[-k:]) >= thr for v in history.values())
+    """Every seed's last ``k`` evaluation successes are all >= thr (``history``: seed -> list;
+    1e-6 slack: rates are float32 k/n, and 45/50 is 0.89999998)."""
+    return bool(history) and all(len(v) >= k and min(v[-k:]) >= thr - 1e-6 for v in history.values())
 
 
 # ----- the run ---------------------------------------------------------------------------

@@ -150,7 +150,7 @@ def test_learns_fetch_reach(algo, steps, extra, tmp_path, capsys):
                        "--logdir", d]) == 0
     rows = _rows(d)
     assert set(extra) <= set(rows[-1]) and rows[-1]["queries_used"] == 0
-    assert max(r["success_rate"] for r in rows) >= 0.9, [r["success_rate"] for r in rows]
+    assert max(r["success_rate"] for r in rows) >= 0.9 - 1e-6, [r["success_rate"] for r in rows]  # float32 k/n
 
 
 def _small(algo):

@@ -311,7 +311,7 @@ def test_point2d_goal_end_to_end_spends_queries_and_succeeds(tmp_path, capsys):
     assert rows[-1]["queries_used"] == 20
     assert all(r["demo_success"] in (None, 1.0) for r in rows)
     assert rows[-1]["imitator_loss"] < rows[0]["imitator_loss"]
-    assert max(r["success_rate"] for r in rows[-2:]) >= 0.9, [r["success_rate"] for r in rows]
+    assert max(r["success_rate"] for r in rows[-2:]) >= 0.9 - 1e-6, [r["success_rate"] for r in rows]  # float32 k/n
     q = [json.loads(line) for line in open(os.path.join(d, "queries.jsonl"))]
     assert len(q) == 20 and all(-1 <= x <= 1 for r in q for x in r["goal"])
     from goaljax import plot

@@ -139,6 +139,8 @@ def test_stop_rule_on_hand_made_histories():
     assert not train.held({0: [0.9, 0.79, 0.9], 1: [0.9, 0.9, 0.9]}, 0.8, 3)  # seed 0 dipped
     assert not train.held({0: [0.9, 0.9], 1: [0.9, 0.9, 0.9]}, 0.8, 3)  # seed 0: too few evaluations
     assert train.held({0: [0.2, 0.9]}, 0.8, 1) and not train.held({}, 0.8, 1)
+    assert train.held({0: [float(np.float32(45) / np.float32(50))]}, 0.9, 1)  # float32 45/50 < 0.9 in float64
+    assert not train.held({0: [float(np.float32(44) / np.float32(50))]}, 0.9, 1)
 
 
 @pytest.mark.timeout(600)
