@@ -66,9 +66,7 @@ def run(args, seed: int) -> dict:
 
     @jax.jit
     def episode_c(c, eps, key):  # C as GoAL scores it (Eq. 3), on the same steps
-        o, g = tr.score_inputs(eps.obs, eps.g)
-        conf, _ = tr.confidence_of(c, o, g, key)
-        return conf.reshape(eps.g.shape[0], -1).mean(1)
+        return tr.episode_confidence(c, eps.obs, eps.g, key)[0]
 
     @jax.jit
     def episode_err(c, eps):  # the imitator's error against the expert, on the same steps

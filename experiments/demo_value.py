@@ -107,9 +107,7 @@ def compile_fns(a, tr):
         k_col, k_conf, k_demo = jax.random.split(key, 3)
         eps, s_T = tr.base.rollout_states(c.base, k_col, a.candidates,
                                           lambda o, g, k: tr.base.explore(c.base, o, g, k))
-        o, g = tr.score_inputs(eps.obs, eps.g)
-        conf, _ = tr.confidence_of(c, o, g, k_conf)
-        C = conf.reshape(a.candidates, -1).mean(1)  # Eq. 3
+        C = tr.episode_confidence(c, eps.obs, eps.g, k_conf)[0]  # Eq. 3
         s0 = jax.vmap(tr.base.env.reset_to)(s_T.init_physics, eps.g)
         demo, ok = tr.demo_rollout(s0, k_demo)  # every candidate's demo, from its own start
         return C, s_T.success < 0.5, demo, ok

@@ -263,6 +263,19 @@ class GoalTrainer(AroundDDPG):
                  if self.gc.score_steps else jnp.arange(H))
         return obs[:, steps].reshape(-1, obs.shape[-1]), jnp.repeat(g, steps.shape[0], 0)
 
+    def episode_confidence(self, c: GoalCarry, obs, g, key, ref=None):
+        """C of each episode ``obs`` (n, H+1, ·) toward ``g`` (n, ·): the mean c over its
+        ``score_inputs`` rows (Eq. 3 before its indicator), (n,). ``ref``, (o, g) rows, are
+        scored in the same pass (the same dropout masks); returns (C, c of ref, crossing rate)."""
+        o, gg = self.score_inputs(obs, g)
+        n_scored = o.shape[0]
+        n_ref = 0 if ref is None else ref[0].shape[0]
+        if ref is not None:
+            o, gg = jnp.concatenate([o, ref[0]]), jnp.concatenate([gg, ref[1]])
+        conf, cross = self.confidence_of(c, o, gg, key)
+        check_shape("confidence", conf, (n_scored + n_ref,))
+        return conf[:n_scored].reshape(g.shape[0], -1).mean(1), conf[n_scored:], cross
+
     def confidence_of(self, c: GoalCarry, o, g, key):
         """c(s, g) for a flat batch of raw obs/goals: (n,), and the quantile crossing rate."""
         no, ng = self.base.normalize_inputs(c.base, o, g)
@@ -279,17 +292,13 @@ class GoalTrainer(AroundDDPG):
         n_cand = min(gc.query_candidates, n) if gc.query_candidates else n
         cand = jax.lax.top_k(jnp.where(failed, jax.random.uniform(k_pick, (n,)), -1.0), n_cand)[1]
         cf = failed[cand]
-        o, gg = self.score_inputs(eps.obs[cand], eps.g[cand])
-        n_scored = o.shape[0]
+        ref = None
         if self.relative:  # the imitator's own examples, scored by the same D networks in the same pass
-            o_ref, g_ref, _ = demo_sample(c.omega, jax.random.fold_in(k_conf, 1), OMEGA_REF, self.window)
-            o, gg = jnp.concatenate([o, o_ref]), jnp.concatenate([gg, g_ref])
-        conf, cross = self.confidence_of(c, o, gg, k_conf)
-        check_shape("confidence", conf, (n_scored + (OMEGA_REF if self.relative else 0),))
-        C = conf[:n_scored].reshape(n_cand, -1).mean(1)  # Eq. 3 (the indicator is applied below)
+            ref = demo_sample(c.omega, jax.random.fold_in(k_conf, 1), OMEGA_REF, self.window)[:2]
+        C, c_ref, cross = self.episode_confidence(c, eps.obs[cand], eps.g[cand], k_conf, ref)  # Eq. 3, indicator below
         c_omega = jnp.nan
         if self.relative:  # C in units of the imitator's mean c on Ω's examples
-            c_omega = jnp.mean(conf[n_scored:])
+            c_omega = jnp.mean(c_ref)
             C = C / jnp.maximum(c_omega, 1e-12)
         if self.imitator.confidence != "none":
             C = jnp.where(c.omega.size > 0, C, jnp.inf)  # untrained imitator: query early failures
