@@ -222,6 +222,51 @@ def package_versions() -> dict:
     return out
 
 
+def source_version() -> dict:
+    """goaljax's own version: the package's, and, in a git checkout, the commit and whether
+    tracked files differ from it (two runs with the same flags on other commits can differ:
+    a change to the trainer moves its random streams)."""
+    import subprocess
+
+    from goaljax import __version__
+
+    here = os.path.dirname(os.path.abspath(__file__))
+
+    def git(*args):
+        try:
+            out = subprocess.run(["git", "-C", here, *args], capture_output=True, text=True, timeout=10)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return out.stdout.strip() if out.returncode == 0 else None
+
+    commit = git("rev-parse", "HEAD")
+    status = git("status", "--porcelain", "--untracked-files=no", "--", here) if commit else None
+    return {"goaljax": __version__, "goaljax_commit": commit,
+            "goaljax_modified": None if status is None else bool(status)}
+
+
+CPU_ISA = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512bw", "avx512vl", "avx512_bf16", "amx_tile", "asimd", "sve")
+
+
+def machine() -> dict:
+    """The host CPU: XLA compiles for its vector units, so the same program on another CPU
+    (AVX-512 or not, say) can sum in another order and give other bits."""
+    import platform
+
+    model, flags = None, set()
+    try:
+        for line in open("/proc/cpuinfo"):  # Linux; elsewhere the platform's names only
+            key, _, val = (x.strip() for x in line.partition(":"))
+            if key == "model name" and model is None:
+                model = val
+            elif key in ("flags", "Features") and not flags:
+                flags = set(val.split())
+    except OSError:
+        pass
+    return {"cpu": model or platform.processor() or platform.machine(),
+            "cpu_isa": [f for f in CPU_ISA if f in flags], "cpu_count": os.cpu_count()}
+
+
 def _run(cfg: Config, res: _Open, hook=None) -> int:
     import jax
     import numpy as np
@@ -253,7 +298,7 @@ def _run(cfg: Config, res: _Open, hook=None) -> int:
 
     d = r.logdir
     thr = stop_threshold(r)
-    meta = {"task": e.task, "physics": env.physics, "model": env.model, **package_versions(),
+    meta = {"task": e.task, "physics": env.physics, "model": env.model, **package_versions(), **source_version(), **machine(),
             "update_ratio": ratio}
     snap_meta = {**meta, **policy_meta(cfg, env)}
     res.mngr = rundir.checkpoint_manager(d, keep=r.keep_checkpoints, create=True, clean=primary)

@@ -127,6 +127,22 @@ def test_num_seeds_run_in_one_program(tmp_path, capsys):
     import mujoco
 
     assert cfg["resolved"]["mujoco"] == mujoco.__version__ and cfg["resolved"]["jax"] == jax.__version__
+    import subprocess
+
+    import goaljax
+
+    src = os.path.dirname(goaljax.__file__)
+    head = subprocess.run(["git", "-C", src, "rev-parse", "HEAD"], capture_output=True, text=True)
+    want = head.stdout.strip() if head.returncode == 0 else None  # None outside a git checkout
+    assert cfg["resolved"]["goaljax"] == goaljax.__version__ and cfg["resolved"]["goaljax_commit"] == want
+    st = subprocess.run(["git", "-C", src, "status", "--porcelain", "--untracked-files=no", "--", src],
+                        capture_output=True, text=True)
+    assert cfg["resolved"]["goaljax_modified"] == (bool(st.stdout.strip()) if want else None)
+    if os.path.isfile("/proc/cpuinfo"):  # the CPU XLA compiled for
+        info = open("/proc/cpuinfo").read()
+        assert cfg["resolved"]["cpu"] in info and cfg["resolved"]["cpu_count"] == os.cpu_count()
+        flags = next(l for l in info.splitlines() if l.startswith(("flags", "Features"))).split(":")[1].split()
+        assert ("avx2" in flags) == ("avx2" in cfg["resolved"]["cpu_isa"]) and set(cfg["resolved"]["cpu_isa"]) <= set(flags)
     from goaljax import plot
 
     out = str(tmp_path / "c.png")
