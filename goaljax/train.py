@@ -224,13 +224,14 @@ def package_versions() -> dict:
 
 def source_version() -> dict:
     """goaljax's own version: the package's, and, in a git checkout, the commit and whether
-    tracked files differ from it (two runs with the same flags on other commits can differ:
+    tracked files of goaljax/ or envs/ differ from it (two runs with the same flags on other commits can differ:
     a change to the trainer moves its random streams)."""
     import subprocess
 
-    from goaljax import __version__
+    from goaljax import __version__, envs
 
     here = os.path.dirname(os.path.abspath(__file__))
+    code = sorted({here, os.path.dirname(os.path.abspath(envs.__file__))})  # envs/ is its own folder
 
     def git(*args):
         try:
@@ -239,8 +240,10 @@ def source_version() -> dict:
             return None
         return out.stdout.strip() if out.returncode == 0 else None
 
-    commit = git("rev-parse", "HEAD")
-    status = git("status", "--porcelain", "--untracked-files=no", "--", here) if commit else None
+    commit, top = git("rev-parse", "HEAD"), git("rev-parse", "--show-toplevel")
+    inside = [p for p in code if top and os.path.commonpath([os.path.realpath(top), os.path.realpath(p)])
+              == os.path.realpath(top)]  # an envs/ installed from elsewhere is not this commit's
+    status = git("status", "--porcelain", "--untracked-files=no", "--", *inside) if commit and top else None
     return {"goaljax": __version__, "goaljax_commit": commit,
             "goaljax_modified": None if status is None else bool(status)}
 

@@ -127,17 +127,25 @@ def test_num_seeds_run_in_one_program(tmp_path, capsys):
     import mujoco
 
     assert cfg["resolved"]["mujoco"] == mujoco.__version__ and cfg["resolved"]["jax"] == jax.__version__
+    import shutil
     import subprocess
 
     import goaljax
+    import goaljax.envs
 
     src = os.path.dirname(goaljax.__file__)
-    head = subprocess.run(["git", "-C", src, "rev-parse", "HEAD"], capture_output=True, text=True)
-    want = head.stdout.strip() if head.returncode == 0 else None  # None outside a git checkout
+    git = lambda *a: subprocess.run(["git", "-C", src, *a], capture_output=True, text=True)
+    head = git("rev-parse", "HEAD") if shutil.which("git") else None
+    want = head.stdout.strip() if head is not None and head.returncode == 0 else None  # None: no git checkout
     assert cfg["resolved"]["goaljax"] == goaljax.__version__ and cfg["resolved"]["goaljax_commit"] == want
-    st = subprocess.run(["git", "-C", src, "status", "--porcelain", "--untracked-files=no", "--", src],
-                        capture_output=True, text=True)
-    assert cfg["resolved"]["goaljax_modified"] == (bool(st.stdout.strip()) if want else None)
+    if want:  # the package's and the envs' tracked files, against that commit
+        top = os.path.realpath(git("rev-parse", "--show-toplevel").stdout.strip())
+        code = [p for p in (src, os.path.dirname(goaljax.envs.__file__))
+                if os.path.commonpath([top, os.path.realpath(p)]) == top]
+        st = git("status", "--porcelain", "--untracked-files=no", "--", *code)
+        assert cfg["resolved"]["goaljax_modified"] == bool(st.stdout.strip())
+    else:
+        assert cfg["resolved"]["goaljax_modified"] is None
     if os.path.isfile("/proc/cpuinfo"):  # the CPU XLA compiled for
         info = open("/proc/cpuinfo").read()
         assert cfg["resolved"]["cpu"] in info and cfg["resolved"]["cpu_count"] == os.cpu_count()
