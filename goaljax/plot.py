@@ -44,9 +44,14 @@ def load_records(d: str, column: str = "success_rate"):
     return {k: [(s, *v[s]) for s in sorted(v)] for k, v in sorted(out.items())}
 
 
+def reached(y: float, t: float) -> bool:
+    """Success rate ``y`` >= ``t``, with 1e-6 slack: rates are float32 k/n (45/50 is 0.89999998)."""
+    return y >= t - 1e-6
+
+
 def first_reach(rows, t: float):
-    """First env_steps whose success is >= t (1e-6 slack: rates are float32 k/n), or None."""
-    return next((s for s, y, *_ in rows if y >= t - 1e-6), None)
+    """First env_steps whose success has reached t, or None."""
+    return next((s for s, y, *_ in rows if reached(y, t)), None)
 
 
 def summary(runs, t: float) -> str:

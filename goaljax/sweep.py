@@ -302,11 +302,13 @@ def seed_value(rows, kind: str, thr: float):
         return None
     if kind == "final_success":
         return rows[-1][1]
+    from goaljax.plot import first_reach, reached
+
     if kind == "steps_to":
-        return next((s for s, y in rows if y >= thr - 1e-6), None)
+        return first_reach(rows, thr)
     final = sum(y for _, y in rows[-3:]) / len(rows[-3:])  # convergence: the last 3 evaluations' mean
     later_min = [min(y for _, y in rows[i:]) for i in range(len(rows))]
-    return next((rows[i][0] for i in range(len(rows)) if later_min[i] >= thr * final - 1e-6), None)
+    return next((rows[i][0] for i in range(len(rows)) if reached(later_min[i], thr * final)), None)
 
 
 def cell_result(d: str, kind: str, thr: float, column: str = "success_rate") -> dict:

@@ -148,9 +148,10 @@ def open_logdir(cfg: Config) -> "rundir.RunLock":
 
 
 def held(history: dict, thr: float, k: int) -> bool:
-    """Every seed's last ``k`` evaluation successes are all >= thr (``history``: seed -> list;
-    1e-6 slack: rates are float32 k/n, and 45/50 is 0.89999998)."""
-    return bool(history) and all(len(v) >= k and min(v[-k:]) >= thr - 1e-6 for v in history.values())
+    """Every seed's last ``k`` evaluation successes have all reached thr (``history``: seed -> list)."""
+    from goaljax.plot import reached
+
+    return bool(history) and all(len(v) >= k and reached(min(v[-k:]), thr) for v in history.values())
 
 
 # ----- the run ---------------------------------------------------------------------------
@@ -224,8 +225,8 @@ def package_versions() -> dict:
 
 def source_version() -> dict:
     """goaljax's own version: the package's, and, in a git checkout, the commit and whether
-    tracked files of goaljax/ or envs/ differ from it (two runs with the same flags on other commits can differ:
-    a change to the trainer moves its random streams)."""
+    tracked files of goaljax/ or envs/ differ from it (two runs with the same flags on other
+    commits can differ: a change to the trainer moves its random streams)."""
     import subprocess
 
     from goaljax import __version__, envs
@@ -241,9 +242,11 @@ def source_version() -> dict:
         return out.stdout.strip() if out.returncode == 0 else None
 
     commit, top = git("rev-parse", "HEAD"), git("rev-parse", "--show-toplevel")
-    inside = [p for p in code if top and os.path.commonpath([os.path.realpath(top), os.path.realpath(p)])
-              == os.path.realpath(top)]  # an envs/ installed from elsewhere is not this commit's
-    status = git("status", "--porcelain", "--untracked-files=no", "--", *inside) if commit and top else None
+    status = None
+    if commit and top:
+        top = os.path.realpath(top)  # an envs/ installed from elsewhere is not this commit's
+        inside = [p for p in code if os.path.commonpath([top, os.path.realpath(p)]) == top]
+        status = git("status", "--porcelain", "--untracked-files=no", "--", *inside)
     return {"goaljax": __version__, "goaljax_commit": commit,
             "goaljax_modified": None if status is None else bool(status)}
 
@@ -301,8 +304,8 @@ def _run(cfg: Config, res: _Open, hook=None) -> int:
 
     d = r.logdir
     thr = stop_threshold(r)
-    meta = {"task": e.task, "physics": env.physics, "model": env.model, **package_versions(), **source_version(), **machine(),
-            "update_ratio": ratio}
+    meta = {"task": e.task, "physics": env.physics, "model": env.model, **package_versions(),
+            **source_version(), **machine(), "update_ratio": ratio}
     snap_meta = {**meta, **policy_meta(cfg, env)}
     res.mngr = rundir.checkpoint_manager(d, keep=r.keep_checkpoints, create=True, clean=primary)
     sharding.barrier("goaljax-checkpoints-open")
