@@ -181,3 +181,36 @@ def test_hand_reach_demo_refine_recovers_a_perturbed_model(reach):
     out = refine(bad, goals, kind, iters=3, workers=2, families=[1], log=lambda *_: None)
     assert success(out) >= 0.6
     np.testing.assert_array_equal(out["W"][[0, 2, 3]], W[[0, 2, 3]])  # other families untouched
+
+
+def test_seed_table_on_a_hand_made_sweep(tmp_path):
+    """Split seeds are grouped into their cell, an unfinished run is left out unless asked
+    for, and each column is what the hand-made rows say."""
+    import json
+
+    from experiments.seed_table import cell_stats, seed_runs, table
+
+    def run(name, seed, ys, qs, done=True):
+        d = tmp_path / "cells" / name
+        d.mkdir(parents=True)
+        (d / "metrics.jsonl").write_text("".join(json.dumps(
+            {"seed": seed, "env_steps": 1000 * (i + 1), "success_rate": y, "queries_used": 1}) + "\n"
+            for i, y in enumerate(ys)))
+        (d / "queries.jsonl").write_text("".join(json.dumps(
+            {"seed": seed, "env_steps": s, "demo_success": ok}) + "\n" for s, ok in qs))
+        if done:
+            (d / "sweep_done.json").write_text("{}")
+
+    run("a__seed=0", 0, [0.1, 0.5, 0.9, 0.7], [(500, None), (1500, True)])
+    run("a__seed=1", 1, [0.2, 0.3, 0.4, 0.6], [(500, None), (2500, False)])
+    run("a__seed=2", 2, [0.0, 0.0, 0.0], [], done=False)
+    cells = seed_runs([str(tmp_path)])
+    assert list(cells) == ["a"] and [s for s, _ in cells["a"]] == [0, 1]
+    st = dict(cell_stats(cells["a"], 2500, [0.5, 0.8]))
+    assert st[0]["final"] == 0.7 and abs(st[0]["last3"] - 0.7) < 1e-9 and st[0]["at"] == 0.9
+    assert st[0]["to"] == [2000, 3000] and st[1]["to"] == [4000, None]
+    assert (st[0]["queries"], st[0]["last_query"], st[0]["missed"]) == (2, 1500, 0)
+    assert (st[1]["last_query"], st[1]["missed"]) == (2500, 1)
+    row = table(cells, 2500, [0.5, 0.8]).splitlines()[2]
+    assert "0.70 / 0.60 (0.65 ± 0.05)" in row and "— / —" not in row and "3,000 / —" in row
+    assert [s for s, _ in seed_runs([str(tmp_path)], partial=True)["a"]] == [0, 1, 2]

@@ -1,0 +1,132 @@
+"""Per-seed numbers of GoAL runs, one markdown row per cell, read from their files.
+
+For each cell (a run folder, or the ``<cell>__seed=K`` folders a ``split_seeds`` sweep
+writes, grouped back into their cell; a sweep's unfinished runs only with ``--partial``): final success, the mean of the last three
+evaluations, success at ``--at`` env steps, env steps to each ``--to`` threshold, queries
+used and the env steps of the last one, and the demos that missed their goal. Values
+per seed are joined by " / " in seed order, then the mean ± SD (population SD, as the
+sweep's tables) where every seed has one.
+
+    python -m experiments.seed_table experiments/results/sweeps/paced_fetch_push --at 304000 --to 0.5 0.8
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import math
+import os
+import re
+import sys
+
+from goaljax.plot import first_reach, load_records
+from goaljax.sweep import DONE
+
+
+def seed_runs(paths: list[str], partial: bool = False) -> dict:
+    """{cell name: [(seed, run folder)]}: a sweep folder's finished cells (split seeds
+    grouped; with ``partial`` the running ones too) or run folders."""
+    cells: dict = {}
+    for p in paths:
+        sweep = os.path.isdir(os.path.join(p, "cells"))
+        runs = sorted(glob.glob(os.path.join(p, "cells", "*"))) if sweep else [p]
+        for r in runs:
+            if not os.path.isfile(os.path.join(r, "metrics.jsonl")):
+                continue
+            if sweep and not partial and not os.path.isfile(os.path.join(r, DONE)):
+                continue
+            name = os.path.basename(os.path.normpath(r))
+            m = re.fullmatch(r"(.*)__seed=(\d+)", name)
+            cell, seed = (m.group(1), int(m.group(2))) if m else (name, None)
+            if m and os.path.isdir(os.path.join(os.path.dirname(r), cell)):
+                continue  # merged into its cell's folder already: read it there
+            cells.setdefault(cell, []).append((seed, r))
+    return cells
+
+
+def queries(run: str) -> dict:
+    """{seed: [query rows]} of a run (empty without queries.jsonl: not a GoAL run)."""
+    path = os.path.join(run, "queries.jsonl")
+    out: dict = {}
+    if os.path.isfile(path):
+        for line in open(path):
+            if line.strip():
+                q = json.loads(line)
+                out.setdefault(q["seed"], []).append(q)
+    return out
+
+
+def seed_stats(rows, qs, at: int | None, tos: list[float]) -> dict:
+    """One seed's numbers from its [(env_steps, success, queries_used)] and query rows."""
+    ys = [y for _, y, _ in rows]
+    at_y = next((y for s, y, _ in rows if s >= at), None) if at is not None else None
+    return {"final": ys[-1], "last3": sum(ys[-3:]) / len(ys[-3:]), "at": at_y,
+            "to": [first_reach(rows, t) for t in tos], "queries": len(qs),
+            "last_query": max((q["env_steps"] for q in qs), default=None),
+            "missed": sum(1 for q in qs if q.get("demo_success") is False), "env_steps": rows[-1][0]}
+
+
+def cell_stats(runs, at, tos) -> list[tuple]:
+    """[(seed, stats)] of a cell, in seed order."""
+    out = []
+    for _, r in runs:
+        qs = queries(r)
+        for seed, rows in load_records(r).items():
+            if rows:
+                out.append((seed, seed_stats(rows, qs.get(seed, []), at, tos)))
+    return sorted(out, key=lambda x: x[0])
+
+
+def joined(vals, fmt) -> str:
+    s = " / ".join("—" if v is None else fmt(v) for v in vals)
+    got = [v for v in vals if v is not None]
+    if len(got) == len(vals) > 1:
+        mean = sum(got) / len(got)
+        sd = math.sqrt(sum((v - mean) ** 2 for v in got) / len(got))
+        s += f" ({fmt(mean)} ± {fmt(sd)})"
+    return s
+
+
+def table(cells: dict, at, tos) -> str:
+    pct = lambda v: f"{v:.2f}"
+    steps = lambda v: f"{v:,.0f}"
+    head = ["cell", "seeds", "final success", "mean of last 3"] + ([f"at {at:,}"] if at is not None else []) \
+        + [f"env steps to {t:g}" for t in tos] + ["queries used", "last query at", "demos missed"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for cell, runs in sorted(cells.items()):
+        st = cell_stats(runs, at, tos)
+        if not st:
+            continue
+        col = lambda f: [f(s) for _, s in st]
+        row = [cell, " ".join(str(k) for k, _ in st), joined(col(lambda s: s["final"]), pct),
+               joined(col(lambda s: s["last3"]), pct)]
+        if at is not None:
+            row.append(joined(col(lambda s: s["at"]), pct))
+        row += [joined(col(lambda s, i=i: s["to"][i]), steps) for i in range(len(tos))]
+        row += [" / ".join(str(s["queries"]) for _, s in st),
+                " / ".join("—" if s["last_query"] is None else f"{s['last_query']:,}" for _, s in st),
+                str(sum(s["missed"] for _, s in st))]
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m experiments.seed_table", description=__doc__.split("\n\n")[0])
+    ap.add_argument("paths", nargs="+", help="sweep folders (with cells/) or run folders")
+    ap.add_argument("--at", type=int, default=None, help="also the success at the first evaluation at or after this many env steps")
+    ap.add_argument("--to", type=float, nargs="*", default=[0.8], help="success thresholds for the env-steps-to columns")
+    ap.add_argument("--partial", action="store_true", help="include a sweep's unfinished runs")
+    a = ap.parse_args(argv)
+    for p in a.paths:
+        if not os.path.isdir(p):
+            ap.error(f"{p}: not a folder")
+    cells = seed_runs(a.paths, a.partial)
+    if not cells:
+        ap.error("no run folders (with metrics.jsonl) under " + ", ".join(a.paths))
+    print(table(cells, a.at, a.to))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
