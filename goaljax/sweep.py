@@ -52,6 +52,18 @@ done (as if they had run in one program, to float rounding); until then the tabl
 the seeds finished so far (``--table_only`` tabulates them without running anything). Each program is then short
 enough to finish in one sitting: a long sweep makes progress that outlives its
 checkpoints (a checkpoint holds the replay buffer, ~100 MB per seed; metrics are kept).
+
+A finished run made outside the sweep can stand in for a cell:
+
+    [reuse]                            # cell key -> run folder (relative to the working directory)
+    "fetch_push: algo=her" = "experiments/results/fetch_push_her"
+
+It is reused only if every setting its ``config.json`` records equals the one the cell's
+command resolves to (where and how long it ran, its seeds, checkpointing and stop rules
+aside) and each seed the cell needs was evaluated to the cell's env steps; its rows up to
+there are copied into the cell's folder (``reused_from`` in its config and DONE file,
+with the settings the run is too old to record, taken as today's defaults, listed as
+``assumed``), and the table names it. Anything else is a one-line error before anything runs.
 """
 
 from __future__ import annotations
@@ -71,7 +83,7 @@ from goaljax.cli import SECTIONS, field_kind
 from goaljax.config import BATCHABLE, ConfigError
 
 KEYS = {"name", "task", "tasks", "algo", "seeds", "seed", "total_env_steps", "flags", "grid", "cells", "metric",
-        "paper", "batch", "split_seeds"}
+        "paper", "batch", "split_seeds", "reuse"}
 METRICS = ("final_success", "steps_to", "convergence")
 COLUMNS = ("success_rate", "success_unseen")  # which evaluation: the training goals', or the held-out half's
 RESERVED = {"task", "algo", "num_seeds", "seed", "total_env_steps", "logdir", "resume"}  # the spec sets these
@@ -155,6 +167,7 @@ class Spec:
     also: tuple = ()  # further metric kinds tabulated beside ``metric``
     batch: bool = True  # run the cells of a row that differ only in BATCHABLE flags as one program
     split_seeds: bool = False  # run each seed of a cell as its own program (then merged into the cell)
+    reuse: dict = dataclasses.field(default_factory=dict)  # cell key -> a finished run folder standing in for it
 
     def batched_flags(self) -> list[str]:
         """The grid's flags whose numeric values one program runs side by side (none for [[cells]])."""
@@ -282,7 +295,9 @@ def load_spec(path: str) -> Spec:
                 total_env_steps=raw["total_env_steps"], flags=flags, grid=grid, metric=kind, threshold=float(thr),
                 paper=raw.get("paper", {}), column=column,
                 explicit=tuple(tuple(c.items()) for c in explicit), also=tuple(also), batch=raw.get("batch", True),
-                split_seeds=raw.get("split_seeds", False))
+                split_seeds=raw.get("split_seeds", False), reuse=raw.get("reuse", {}))
+    if not isinstance(spec.reuse, dict):
+        raise SpecError(f"reuse must be a table of cell -> run folder, got {spec.reuse!r}")
     for k in ("batch", "split_seeds"):
         if not isinstance(getattr(spec, k), bool):
             raise SpecError(f"{k} must be true or false, got {getattr(spec, k)!r}")
@@ -292,6 +307,15 @@ def load_spec(path: str) -> Spec:
     for k in spec.paper:
         if k not in keys:
             raise SpecError(f"paper key {k!r} names no cell (cells: {'; '.join(sorted(keys))})")
+    for k, v in spec.reuse.items():
+        if k not in keys:
+            raise SpecError(f"reuse key {k!r} names no cell (cells: {'; '.join(sorted(keys))})")
+        if not isinstance(v, str) or not v:
+            raise SpecError(f"reuse.{k!r} must be a run folder (a string), got {v!r}")
+    for _, cells in spec.groups():
+        if len(cells) > 1 and any(c.key in spec.reuse for c in cells):
+            raise SpecError(f"reuse: {next(c.key for c in cells if c.key in spec.reuse)} runs batched with other "
+                            "cells; set batch = false to reuse a run for it")
     return spec
 
 
@@ -341,6 +365,8 @@ def finished_result(spec, out: str, c) -> typing.Optional[dict]:
         r = merge_results([cell_result(d, spec.metric, spec.threshold, spec.column) for d in dirs])
         r["also"] = {k: merge_results([cell_result(d, k, spec.threshold, spec.column) for d in dirs])
                      for k in spec.also}
+        if c.key in spec.reuse:
+            r["reused_from"] = spec.reuse[c.key]
         return r
 
     if cell_done(out, spec, c):
@@ -394,6 +420,10 @@ def table(spec: Spec, results: dict) -> str:
             per += f" ({r['partial'][0]} of {r['partial'][1]} seeds so far: {', '.join(map(str, r['per_seed']))})"
         extra = "".join(f" {summary(r['also'][k], k)} |" for k in spec.also)
         lines.append(f"| {c.task} | {c.label} | {summary(r, spec.metric)} | {per} |{extra} {paper} |")
+    reused = [(c, results[c.key]["reused_from"]) for c in spec.cells() if "reused_from" in results.get(c.key, {})]
+    if reused:
+        lines += ["", "Reused finished runs (every setting they record equals the cell's; their rows up to the "
+                  "cell's env steps): " + "; ".join(f"{c.label} from `{run}`" for c, run in reused) + "."]
     return "\n".join(lines) + "\n"
 
 
@@ -408,6 +438,7 @@ class Step:
     argv: list
     action: str
     seed: typing.Optional[int] = None  # split_seeds: the one seed this program runs
+    reuse: typing.Optional[dict] = None  # action "reuse": what reuse_check found
 
     @property
     def key(self) -> str:
@@ -418,9 +449,16 @@ def cell_dir(out: str, c: Cell) -> str:
     return os.path.join(out, "cells", c.folder)
 
 
+def done_as_specified(path: str, spec: Spec, c: Cell, argv: list) -> bool:
+    """``path`` (a DONE file) records ``argv`` and the run the spec reuses for ``c`` (or none)."""
+    if not os.path.isfile(path):
+        return False
+    done = rundir.read_json(path)
+    return done.get("argv") == argv and done.get("reused_from") == spec.reuse.get(c.key)
+
+
 def cell_done(out: str, spec: Spec, c: Cell) -> bool:
-    done = os.path.join(cell_dir(out, c), DONE)
-    return os.path.isfile(done) and rundir.read_json(done).get("argv") == spec.argv(c, cell_dir(out, c))
+    return done_as_specified(os.path.join(cell_dir(out, c), DONE), spec, c, spec.argv(c, cell_dir(out, c)))
 
 
 def seed_dir(out: str, c: Cell, seed: int) -> str:
@@ -429,8 +467,7 @@ def seed_dir(out: str, c: Cell, seed: int) -> str:
 
 
 def seed_done(spec: Spec, c: Cell, d: str, seed: int) -> bool:
-    done = os.path.join(d, DONE)
-    return os.path.isfile(done) and rundir.read_json(done).get("argv") == spec.argv(c, d, seed)
+    return done_as_specified(os.path.join(d, DONE), spec, c, spec.argv(c, d, seed))
 
 
 def programs(spec: Spec, out: str):
@@ -462,7 +499,10 @@ def merge_seeds(spec: Spec, out: str, c: Cell) -> None:
     cfg["run"].update(num_seeds=spec.seeds, seed=spec.seed, logdir=d)
     cfg["seed_runs"] = runs
     rundir.write_json(os.path.join(d, "config.json"), cfg)
-    rundir.write_json(os.path.join(d, DONE), {"argv": spec.argv(c, d), "seed_runs": runs})
+    done = {"argv": spec.argv(c, d), "seed_runs": runs}
+    if c.key in spec.reuse:
+        done["reused_from"] = spec.reuse[c.key]
+    rundir.write_json(os.path.join(d, DONE), done)
 
 
 def plan(spec: Spec, out: str) -> list[Step]:
@@ -474,6 +514,11 @@ def plan(spec: Spec, out: str) -> list[Step]:
     for d, cells, argv, seed, done in programs(spec, out):
         if done:
             steps.append(Step(cells, d, argv, "done", seed))
+            continue
+        if len(cells) == 1 and cells[0].key in spec.reuse:
+            seeds = [seed] if seed is not None else list(range(spec.seed, spec.seed + spec.seeds))
+            info = reuse_check(spec, cells[0], argv, seeds)
+            steps.append(Step(cells, d, argv, "reuse", seed, info))
             continue
         if rundir.latest_checkpoint(d) is not None and os.path.isfile(os.path.join(d, "config.json")):
             action = "resume"
@@ -514,6 +559,104 @@ def split_batched(spec: Spec, out: str, step: Step) -> None:
         rundir.write_json(os.path.join(d, DONE), {"argv": spec.argv(c, d), "batched_in": step.d})
 
 
+# ----- reusing finished runs -------------------------------------------------------------
+def reuse_ignored() -> dict:
+    """Per config section, the settings that do not change what a run computes up to an
+    evaluation: where and how long it ran, its seeds (each seed's stream is its own),
+    checkpointing and stop rules, threads."""
+    from goaljax import train
+
+    return {"run": {"logdir", "seed", "num_seeds", "checkpoint_every", *train.RESUMABLE, *train.PER_SITTING},
+            "env": {"num_threads"}}
+
+
+def reuse_check(spec: Spec, c: Cell, argv: list, seeds: list) -> dict:
+    """Whether the finished run ``spec.reuse[c.key]`` can stand in for cell ``c``'s
+    ``seeds``: every setting its config.json records must equal the one ``argv``
+    resolves to (settings it does not record, being older than them, are listed as
+    assumed), and each seed's evaluations must reach the cell's env steps (rounded up to
+    whole chunks, as goaljax.train rounds). ``query_spread``, which defaults to half the
+    run's length, is compared only under the paced rule, the one that reads it. SpecError
+    naming the first differences otherwise; else {"run", "rows_to", "assumed", "run_commit"}."""
+    from goaljax import train
+    from goaljax.config import Config, validate
+    from goaljax.envs import resolve_physics, task as task_of
+
+    run = spec.reuse[c.key]
+    where = f"reuse {run!r} for {c.key}"
+    if not (os.path.isfile(os.path.join(run, "config.json")) and os.path.isfile(os.path.join(run, "metrics.jsonl"))):
+        raise SpecError(f"{where}: not a goaljax run folder (needs config.json and metrics.jsonl)")
+    try:
+        saved = rundir.read_config(run)
+        old = validate(Config.from_dict(saved)).to_dict()
+    except (ConfigError, ValueError, TypeError, KeyError) as e:
+        raise SpecError(f"{where}: its config.json does not read as a goaljax config ({type(e).__name__}: {e})")
+    try:
+        new = train.resolve(argv).to_dict()
+    except ConfigError as e:
+        raise SpecError(f"cell {c.key}: {e}")
+    ignored = reuse_ignored()
+    if new["goal"]["query_rule"] != "paced":  # derived from the run's length; only the paced rule reads it
+        ignored["goal"] = {"query_spread"}
+    diffs, assumed = [], []
+    for sec, fields in new.items():
+        for k, v in fields.items():
+            if k in ignored.get(sec, ()):
+                continue
+            if k not in saved.get(sec, {}):
+                assumed.append(f"{sec}.{k}")
+            elif old[sec][k] != v:
+                diffs.append(f"{k} = {old[sec][k]!r} there, {v!r} in the cell")
+    res = saved.get("resolved", {})
+    if task_of(c.task).physical and res.get("physics") is not None:
+        backend = resolve_physics(new["env"]["physics"])
+        model = new["env"]["model"] or ("reference" if backend == "native" else "pruned")
+        for k, v in (("physics", backend), ("model", model)):
+            if res.get(k) != v:
+                diffs.append(f"resolved {k} = {res.get(k)!r} there, {v!r} here")
+    if diffs:
+        more = f" (and {len(diffs) - 3} more)" if len(diffs) > 3 else ""
+        raise SpecError(f"{where}: settings differ: {'; '.join(diffs[:3])}{more}")
+    rows = [json.loads(ln) for ln in rundir.read_lines(os.path.join(run, "metrics.jsonl"))]
+    if any("grid" in r for r in rows):
+        raise SpecError(f"{where}: a --grid program; reuse the cell folders a sweep split it into")
+    if not rows:
+        raise SpecError(f"{where}: no evaluations in its metrics.jsonl")
+    chunk = min(r["env_steps"] for r in rows)  # the first evaluation: one chunk of env steps
+    rows_to = -(-spec.total_env_steps // chunk) * chunk
+    reached = {}
+    for r in rows:
+        reached[r["seed"]] = max(reached.get(r["seed"], 0), r["env_steps"])
+    for k in seeds:
+        if k not in reached:
+            raise SpecError(f"{where}: no seed {k} there (seeds {', '.join(map(str, sorted(reached)))})")
+        if reached[k] < rows_to:
+            raise SpecError(f"{where}: seed {k} was evaluated to {reached[k]:,} env steps, the cell runs "
+                            f"{rows_to:,}")
+    return {"run": run, "rows_to": rows_to, "assumed": assumed, "run_commit": res.get("goaljax_commit")}
+
+
+def reuse_copy(spec: Spec, step: Step) -> int:
+    """The reused run's rows of the step's seeds, up to the cell's env steps, into the
+    step's folder, with its config (``reused_from`` naming the run) and the DONE file."""
+    info = step.reuse
+    run, to = info["run"], info["rows_to"]
+    seeds = [step.seed] if step.seed is not None else list(range(spec.seed, spec.seed + spec.seeds))
+    os.makedirs(step.d, exist_ok=True)
+    for name in ("metrics.jsonl", "queries.jsonl"):
+        rows = [json.loads(ln) for ln in rundir.read_lines(os.path.join(run, name))]
+        rundir.write_jsonl(os.path.join(step.d, name), [r for r in rows if r["seed"] in seeds and r["env_steps"] <= to])
+    cfg = rundir.read_config(run)
+    cfg["run"].update(logdir=step.d, total_env_steps=spec.total_env_steps, num_seeds=len(seeds), seed=seeds[0])
+    cfg["reused_from"] = run
+    rundir.write_json(os.path.join(step.d, "config.json"), cfg)
+    rundir.write_json(os.path.join(step.d, DONE), {"argv": step.argv, "reused_from": run, "rows_to": to,
+                                                    "assumed": info["assumed"], "run_commit": info["run_commit"]})
+    print(f"reused {run} (rows to {to:,} env steps" + (f"; {len(info['assumed'])} settings it does not record "
+          "taken as today's defaults" if info["assumed"] else "") + ")", file=sys.stderr)
+    return 0
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m goaljax.sweep", description=__doc__.split("\n\n")[0])
     p.add_argument("spec", help="the sweep's TOML file")
@@ -545,12 +688,12 @@ def main(argv=None) -> int:
     for i, s in enumerate([] if a.table_only else todo):
         seed = "" if s.seed is None else f" seed {s.seed}"
         print(f"[{i + 1}/{len(todo)}] {s.key}{seed} ({s.action})", file=sys.stderr, flush=True)
-        if s.action == "restart":  # kept beside it, not deleted
-            k = 1
+        if s.action == "restart" or (s.action == "reuse" and os.path.isdir(s.d) and os.listdir(s.d)):
+            k = 1  # kept beside it, not deleted
             while os.path.exists(f"{s.d}.unfinished-{k}"):
                 k += 1
             os.replace(s.d, f"{s.d}.unfinished-{k}")
-        code = train.main(s.argv)
+        code = reuse_copy(spec, s) if s.action == "reuse" else train.main(s.argv)
         if code in STOPPED:  # the run was stopped by a signal (with a checkpoint): so is the sweep
             print(f"sweep stopped at {s.key}; run the same command again to go on", file=sys.stderr)
             return code
@@ -561,7 +704,8 @@ def main(argv=None) -> int:
             split_batched(spec, out, s)
         else:
             c = s.cells[0]
-            rundir.write_json(os.path.join(s.d, DONE), {"argv": spec.argv(c, s.d, s.seed)})
+            if s.action != "reuse":  # reuse_copy wrote its own
+                rundir.write_json(os.path.join(s.d, DONE), {"argv": spec.argv(c, s.d, s.seed)})
             if s.seed is not None and all(seed_done(spec, c, seed_dir(out, c, k), k)
                                           for k in range(spec.seed, spec.seed + spec.seeds)):
                 merge_seeds(spec, out, c)

@@ -239,6 +239,91 @@ def test_split_seeds_run_one_program_per_seed_and_merge_as_one(tmp_path, capsys)
     assert res["partial"] == [1, 2] and list(res["per_seed"]) == ["0"]
 
 
+def finished_run(tmp_path, name="old", steps=(800, 1600), seeds=(0, 1), **changes):
+    """A hand-made finished run of BASE's cell: its config.json as goaljax.train would write
+    it (``changes``: section.field -> value, None to leave a field out), evaluations of
+    ``seeds`` at ``steps`` and a query row per evaluation."""
+    d = tmp_path / name
+    d.mkdir()
+    cfg = train.resolve(["--task", "point2d", "--algo", "her", "--num_seeds", str(len(seeds)), "--seed", "0",
+                         "--total_env_steps", str(max(steps)), "--logdir", str(d), "--num_envs", "8",
+                         "--eval_every", "2", "--eval_episodes", "16", "--buffer_episodes", "200",
+                         "--hidden", "32"]).to_dict()
+    for k, v in changes.items():
+        sec, field = k.split(".")
+        if v is None:
+            del cfg[sec][field]
+        else:
+            cfg[sec][field] = v
+    (d / "config.json").write_text(json.dumps({**cfg, "resolved": {"task": "point2d", "goaljax_commit": "abc"}}))
+    rows = [{"seed": k, "env_steps": s, "success_rate": 0.1 * k + s / 10000} for s in steps for k in seeds]
+    (d / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    (d / "queries.jsonl").write_text("".join(json.dumps({"seed": r["seed"], "env_steps": r["env_steps"]}) + "\n"
+                                             for r in rows))
+    return str(d)
+
+
+@pytest.mark.timeout(120)
+def test_a_finished_run_is_reused_when_its_settings_match(tmp_path, capsys, monkeypatch):
+    """[reuse]: a run whose recorded settings equal the cell's stands in for it (its rows
+    up to the cell's env steps, nothing trained); one that differs, stops short or lacks a
+    seed is a one-line error before anything runs; a setting it does not record is listed
+    as assumed; dropping the entry makes the cell run again."""
+    monkeypatch.setattr(train, "main", lambda argv: pytest.fail(f"trained: {argv}"))
+    run = finished_run(tmp_path, **{"ddpg.lr_final": None})
+    reuse = lambda r: f'[reuse]\n"point2d: base" = "{r}"\n'
+    out = str(tmp_path / "out")
+    assert sweep.main([write(tmp_path, BASE + reuse(run)), "--out", out]) == 0
+    cell = os.path.join(out, "cells", "point2d")
+    rows = [json.loads(ln) for ln in open(os.path.join(cell, "metrics.jsonl"))]
+    assert [(r["seed"], r["env_steps"]) for r in rows] == [(0, 800), (1, 800)]  # not the 1600 rows
+    assert len(open(os.path.join(cell, "queries.jsonl")).readlines()) == 2
+    done = json.load(open(os.path.join(cell, sweep.DONE)))
+    assert done["reused_from"] == run and done["rows_to"] == 800 and done["run_commit"] == "abc"
+    assert "ddpg.lr_final" in done["assumed"] and "ddpg.batch_size" not in done["assumed"]
+    cfg = json.load(open(os.path.join(cell, "config.json")))
+    assert cfg["reused_from"] == run and cfg["run"]["total_env_steps"] == 800 and cfg["run"]["logdir"] == cell
+    res = json.load(open(os.path.join(out, "results.json")))["results"]["point2d: base"]
+    assert res["per_seed"] == {"0": pytest.approx(0.08), "1": pytest.approx(0.18)} and res["reused_from"] == run
+    assert f"base from `{run}`" in open(os.path.join(out, "table.md")).read()
+    capsys.readouterr()
+    assert sweep.main([write(tmp_path, BASE + reuse(run)), "--out", out]) == 0  # done: nothing to do
+    assert "1 cells (1 done, 0 to run)" in capsys.readouterr().err
+    assert [s.action for s in sweep.plan(sweep.load_spec(write(tmp_path, BASE, "plain.toml")), out)] == ["restart"]
+    for bad, msg in [(finished_run(tmp_path, "b1", **{"ddpg.batch_size": 64}), "settings differ: batch_size = 64 there"),
+                     (finished_run(tmp_path, "b2", steps=(800,), seeds=(0,)), "no seed 1 there (seeds 0)"),
+                     (finished_run(tmp_path, "b3", **{"run.eval_every": 4}), "eval_every = 4 there, 2 in the cell"),
+                     (str(tmp_path / "nothing"), "not a goaljax run folder")]:
+        o = tmp_path / ("o" + os.path.basename(bad))
+        assert sweep.main([write(tmp_path, BASE + reuse(bad), "bad.toml"), "--out", str(o)]) == 2
+        err = capsys.readouterr().err
+        assert msg in err and len(err.strip().splitlines()) == 1, err
+        assert not o.exists()
+    long = BASE.replace("total_env_steps = 800", "total_env_steps = 2000")  # rounded up to 2400: past 1600
+    assert sweep.main([write(tmp_path, long + reuse(run), "long.toml"), "--out", str(tmp_path / "o4")]) == 2
+    assert "seed 0 was evaluated to 1,600 env steps, the cell runs 2,400" in capsys.readouterr().err
+    grid = BASE + "[grid]\nlambda2 = [1.0, 2.0]\n" + '[reuse]\n"point2d: lambda2=1.0" = "x"\n'
+    assert sweep.main([write(tmp_path, grid.replace('algo = "her"', 'algo = "goal"'), "g.toml"), "--dry_run"]) == 2
+    assert "runs batched with other cells; set batch = false" in capsys.readouterr().err
+
+
+@pytest.mark.timeout(120)
+def test_reuse_fills_split_seed_programs(tmp_path, monkeypatch):
+    """With split_seeds each seed's program takes that seed's rows of the reused run, and
+    the merged cell says where they came from."""
+    monkeypatch.setattr(train, "main", lambda argv: pytest.fail(f"trained: {argv}"))
+    run = finished_run(tmp_path)
+    out = str(tmp_path / "out")
+    spec = write(tmp_path, "split_seeds = true\n" + BASE + f'[reuse]\n"point2d: base" = "{run}"\n')
+    assert sweep.main([spec, "--out", out]) == 0
+    for k in (0, 1):
+        rows = [json.loads(ln) for ln in open(os.path.join(out, "cells", f"point2d__seed={k}", "metrics.jsonl"))]
+        assert [(r["seed"], r["env_steps"]) for r in rows] == [(k, 800)]
+    done = json.load(open(os.path.join(out, "cells", "point2d", sweep.DONE)))
+    assert done["reused_from"] == run and len(done["seed_runs"]) == 2
+    assert "reused_from" in json.load(open(os.path.join(out, "results.json")))["results"]["point2d: base"]
+
+
 @pytest.mark.timeout(120)
 def test_a_run_stopped_by_a_signal_stops_the_sweep(tmp_path, capsys, monkeypatch):
     """SIGTERM stops the run at a chunk with a checkpoint (exit 143): the sweep stops there
@@ -251,14 +336,18 @@ def test_a_run_stopped_by_a_signal_stops_the_sweep(tmp_path, capsys, monkeypatch
 
 
 @pytest.mark.timeout(300)
-def test_every_shipped_spec_plans(tmp_path):
+def test_every_shipped_spec_plans(tmp_path, monkeypatch):
     """Each spec in experiments/sweeps loads and every one of its programs passes
-    goaljax.train's checks (nothing runs), so a renamed flag cannot rot a paper table."""
-    root = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "experiments", "sweeps")
+    goaljax.train's checks (nothing runs), so a renamed flag cannot rot a paper table;
+    the committed runs a spec reuses still match its cells."""
+    top = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    monkeypatch.chdir(top)  # reuse paths are relative to the checkout's top, where the README runs sweeps
+    root = os.path.join(top, "experiments", "sweeps")
     specs = sorted(f for f in os.listdir(root) if f.endswith(".toml"))
     assert len(specs) >= 10
     for f in specs:
         spec = sweep.load_spec(os.path.join(root, f))
         steps = sweep.plan(spec, str(tmp_path / f))
-        assert steps and all(s.action == "run" for s in steps), f
+        assert steps and all(s.action in ("run", "reuse") for s in steps), f
+        assert sum(s.action == "reuse" for s in steps) == len(spec.reuse), f
         assert len(steps) == (len(spec.cells()) * spec.seeds if spec.split_seeds else len(spec.groups())), f
