@@ -58,12 +58,12 @@ A finished run made outside the sweep can stand in for a cell:
     [reuse]                            # cell key -> run folder (relative to the working directory)
     "fetch_push: algo=her" = "experiments/results/fetch_push_her"
 
-It is reused only if every setting its ``config.json`` records equals the one the cell's
-command resolves to (where and how long it ran, its seeds, checkpointing and stop rules
-aside) and each seed the cell needs was evaluated to the cell's env steps; its rows up to
-there are copied into the cell's folder (``reused_from`` in its config and DONE file,
-with the settings the run is too old to record, taken as today's defaults, listed as
-``assumed``), and the table names it. Anything else is a one-line error before anything runs.
+It is reused only if its settings equal the ones the cell's command resolves to (where and
+how long it ran, its seeds, checkpointing and stop rules aside; see ``reuse_check``) and
+each seed the cell needs was evaluated to the cell's env steps; its rows up to there are
+copied into the cell's folder (``reused_from`` in its config and DONE file, the settings
+the run is too old to record listed as ``assumed``), and the table names it. Anything
+else is a one-line error before anything runs.
 """
 
 from __future__ import annotations
@@ -572,13 +572,16 @@ def reuse_ignored() -> dict:
 
 def reuse_check(spec: Spec, c: Cell, argv: list, seeds: list) -> dict:
     """Whether the finished run ``spec.reuse[c.key]`` can stand in for cell ``c``'s
-    ``seeds``: every setting its config.json records must equal the one ``argv``
-    resolves to (settings it does not record, being older than them, are listed as
-    assumed), and each seed's evaluations must reach the cell's env steps (rounded up to
-    whole chunks, as goaljax.train rounds). ``query_spread``, which defaults to half the
+    ``seeds``: every setting of its config.json must equal the one ``argv`` resolves to
+    (a setting it does not record, being older than it, is taken as what such runs ran
+    with, ``Config.from_dict``'s legacy value or today's default, and listed as assumed;
+    for DDPG and DDPG+HER the demo and imitator sections are not compared, as they read
+    none of them), and each seed's evaluations must reach the cell's env steps (rounded
+    up to whole chunks, as goaljax.train rounds). ``query_spread``, which defaults to half the
     run's length, is compared only under the paced rule, the one that reads it. SpecError
     naming the first differences otherwise; else {"run", "rows_to", "assumed", "run_commit"}."""
     from goaljax import train
+    from goaljax.algos import needs_demonstrator
     from goaljax.config import Config, validate
     from goaljax.envs import resolve_physics, task as task_of
 
@@ -600,13 +603,17 @@ def reuse_check(spec: Spec, c: Cell, argv: list, seeds: list) -> dict:
         ignored["goal"] = {"query_spread"}
     diffs, assumed = [], []
     for sec, fields in new.items():
+        if sec in ("goal", "baselines") and not needs_demonstrator(new["run"]["algo"]):
+            continue  # demos, imitators, discriminators: DDPG and DDPG+HER read none of these
         for k, v in fields.items():
             if k in ignored.get(sec, ()):
                 continue
-            if k not in saved.get(sec, {}):
+            recorded = k in saved.get(sec, {})
+            if not recorded:
                 assumed.append(f"{sec}.{k}")
-            elif old[sec][k] != v:
-                diffs.append(f"{k} = {old[sec][k]!r} there, {v!r} in the cell")
+            if old[sec][k] != v:  # an unrecorded one compared as today's default resolves it for that run
+                diffs.append(f"{k} = {old[sec][k]!r} {'there' if recorded else '(not recorded there: assumed)'}"
+                             f", {v!r} in the cell")
     res = saved.get("resolved", {})
     if task_of(c.task).physical and res.get("physics") is not None:
         backend = resolve_physics(new["env"]["physics"])

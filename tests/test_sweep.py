@@ -270,7 +270,7 @@ def test_a_finished_run_is_reused_when_its_settings_match(tmp_path, capsys, monk
     seed is a one-line error before anything runs; a setting it does not record is listed
     as assumed; dropping the entry makes the cell run again."""
     monkeypatch.setattr(train, "main", lambda argv: pytest.fail(f"trained: {argv}"))
-    run = finished_run(tmp_path, **{"ddpg.lr_final": None})
+    run = finished_run(tmp_path, **{"ddpg.lr_final": None, "goal.lambda2": 99.0})  # DDPG+HER reads no goal.*
     reuse = lambda r: f'[reuse]\n"point2d: base" = "{r}"\n'
     out = str(tmp_path / "out")
     assert sweep.main([write(tmp_path, BASE + reuse(run)), "--out", out]) == 0
@@ -299,6 +299,10 @@ def test_a_finished_run_is_reused_when_its_settings_match(tmp_path, capsys, monk
         err = capsys.readouterr().err
         assert msg in err and len(err.strip().splitlines()) == 1, err
         assert not o.exists()
+    # a setting the run does not record is compared as what such runs ran with (here today's default)
+    unrec = finished_run(tmp_path, "b5", **{"ddpg.random_eps": None})
+    assert sweep.main([write(tmp_path, BASE + "random_eps = 0.5\n" + reuse(unrec), "u.toml"), "--dry_run"]) == 2
+    assert "(not recorded there: assumed), 0.5 in the cell" in capsys.readouterr().err
     long = BASE.replace("total_env_steps = 800", "total_env_steps = 2000")  # rounded up to 2400: past 1600
     assert sweep.main([write(tmp_path, long + reuse(run), "long.toml"), "--out", str(tmp_path / "o4")]) == 2
     assert "seed 0 was evaluated to 1,600 env steps, the cell runs 2,400" in capsys.readouterr().err
