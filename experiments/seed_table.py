@@ -3,7 +3,9 @@
 For each cell (a run folder, or the ``<cell>__seed=K`` folders a ``split_seeds`` sweep
 writes, grouped back into their cell; a sweep's unfinished runs only with ``--partial``): final success, the mean of the last three
 evaluations, success at ``--at`` env steps, env steps to each ``--to`` threshold, queries
-used and the env steps of the last one, and the demos that missed their goal. Values
+used and the env steps of the last one, the demos that missed their goal, and how much
+more uncertain the queried failures were than those scored and passed over (the median,
+over the evaluations whose chunk queried, of ``conf_queried / conf_not_queried``). Values
 per seed are joined by " / " in seed order, then the mean ± SD (population SD, as the
 sweep's tables) where every seed has one.
 
@@ -18,6 +20,7 @@ import json
 import math
 import os
 import re
+import statistics
 import sys
 
 from goaljax.plot import first_reach, load_records
@@ -57,24 +60,38 @@ def queries(run: str) -> dict:
     return out
 
 
-def seed_stats(rows, qs, at: int | None, tos: list[float]) -> dict:
-    """One seed's numbers from its [(env_steps, success, queries_used)] and query rows."""
+def c_ratios(run: str) -> dict:
+    """{seed: [conf_queried / conf_not_queried of each evaluation whose chunk queried]}: how
+    much more uncertain the queried failures were than the scored ones passed over."""
+    out: dict = {}
+    for line in open(os.path.join(run, "metrics.jsonl")):
+        if line.strip():
+            r = json.loads(line)
+            q, n = r.get("conf_queried"), r.get("conf_not_queried")
+            if r.get("queries_chunk") and q is not None and n:
+                out.setdefault(r["seed"], []).append(q / n)
+    return out
+
+
+def seed_stats(rows, qs, at: int | None, tos: list[float], ratios=()) -> dict:
+    """One seed's numbers from its [(env_steps, success, queries_used)], query rows and C ratios."""
     ys = [y for _, y, _ in rows]
     at_y = next((y for s, y, _ in rows if s >= at), None) if at is not None else None
     return {"final": ys[-1], "last3": sum(ys[-3:]) / len(ys[-3:]), "at": at_y,
             "to": [first_reach(rows, t) for t in tos], "queries": len(qs),
             "last_query": max((q["env_steps"] for q in qs), default=None),
-            "missed": sum(1 for q in qs if q.get("demo_success") is False), "env_steps": rows[-1][0]}
+            "missed": sum(1 for q in qs if q.get("demo_success") is False), "env_steps": rows[-1][0],
+            "c_ratio": statistics.median(ratios) if ratios else None}
 
 
 def cell_stats(runs, at, tos) -> list[tuple]:
     """[(seed, stats)] of a cell, in seed order."""
     out = []
     for _, r in runs:
-        qs = queries(r)
+        qs, cr = queries(r), c_ratios(r)
         for seed, rows in load_records(r).items():
             if rows:
-                out.append((seed, seed_stats(rows, qs.get(seed, []), at, tos)))
+                out.append((seed, seed_stats(rows, qs.get(seed, []), at, tos, cr.get(seed, ()))))
     return sorted(out, key=lambda x: x[0])
 
 
@@ -92,7 +109,8 @@ def table(cells: dict, at, tos) -> str:
     pct = lambda v: f"{v:.2f}"
     steps = lambda v: f"{v:,.0f}"
     head = ["cell", "seeds", "final success", "mean of last 3"] + ([f"at {at:,}"] if at is not None else []) \
-        + [f"env steps to {t:g}" for t in tos] + ["queries used", "last query at", "demos missed"]
+        + [f"env steps to {t:g}" for t in tos] + ["queries used", "last query at", "demos missed",
+                                                  "C queried / not (median)"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for cell, runs in sorted(cells.items()):
         st = cell_stats(runs, at, tos)
@@ -106,7 +124,7 @@ def table(cells: dict, at, tos) -> str:
         row += [joined(col(lambda s, i=i: s["to"][i]), steps) for i in range(len(tos))]
         row += [" / ".join(str(s["queries"]) for _, s in st),
                 " / ".join("—" if s["last_query"] is None else f"{s['last_query']:,}" for _, s in st),
-                str(sum(s["missed"] for _, s in st))]
+                str(sum(s["missed"] for _, s in st)), joined(col(lambda s: s["c_ratio"]), pct)]
         lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines)
 

@@ -190,19 +190,22 @@ def test_seed_table_on_a_hand_made_sweep(tmp_path):
 
     from experiments.seed_table import cell_stats, seed_runs, table
 
-    def run(name, seed, ys, qs, done=True):
+    def run(name, seed, ys, qs, done=True, conf=()):
         d = tmp_path / "cells" / name
         d.mkdir(parents=True)
+        c = dict(conf)  # evaluation index -> (conf_queried, conf_not_queried) of a chunk that queried
         (d / "metrics.jsonl").write_text("".join(json.dumps(
-            {"seed": seed, "env_steps": 1000 * (i + 1), "success_rate": y, "queries_used": 1}) + "\n"
+            {"seed": seed, "env_steps": 1000 * (i + 1), "success_rate": y, "queries_used": 1,
+             "queries_chunk": int(i in c), "conf_queried": c[i][0] if i in c else None,
+             "conf_not_queried": c[i][1] if i in c else 1.0}) + "\n"
             for i, y in enumerate(ys)))
         (d / "queries.jsonl").write_text("".join(json.dumps(
             {"seed": seed, "env_steps": s, "demo_success": ok}) + "\n" for s, ok in qs))
         if done:
             (d / "sweep_done.json").write_text("{}")
 
-    run("a__seed=0", 0, [0.1, 0.5, 0.9, 0.7], [(500, None), (1500, True)])
-    run("a__seed=1", 1, [0.2, 0.3, 0.4, 0.6], [(500, None), (2500, False)])
+    run("a__seed=0", 0, [0.1, 0.5, 0.9, 0.7], [(500, None), (1500, True)], conf={1: (3.0, 1.5)})
+    run("a__seed=1", 1, [0.2, 0.3, 0.4, 0.6], [(500, None), (2500, False)], conf={1: (4.0, 2.0), 2: (3.0, 1.0)})
     run("a__seed=2", 2, [0.0, 0.0, 0.0], [], done=False)
     cells = seed_runs([str(tmp_path)])
     assert list(cells) == ["a"] and [s for s, _ in cells["a"]] == [0, 1]
@@ -211,6 +214,7 @@ def test_seed_table_on_a_hand_made_sweep(tmp_path):
     assert st[0]["to"] == [2000, 3000] and st[1]["to"] == [4000, None]
     assert (st[0]["queries"], st[0]["last_query"], st[0]["missed"]) == (2, 1500, 0)
     assert (st[1]["last_query"], st[1]["missed"]) == (2500, 1)
+    assert st[0]["c_ratio"] == 2.0 and st[1]["c_ratio"] == 2.5  # medians of queried / not-queried C
     row = table(cells, 2500, [0.5, 0.8]).splitlines()[2]
     assert "0.70 / 0.60 (0.65 ± 0.05)" in row and "— / —" not in row and "3,000 / —" in row
     assert [s for s, _ in seed_runs([str(tmp_path)], partial=True)["a"]] == [0, 1, 2]
