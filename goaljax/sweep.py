@@ -422,7 +422,7 @@ def table(spec: Spec, results: dict) -> str:
         lines.append(f"| {c.task} | {c.label} | {summary(r, spec.metric)} | {per} |{extra} {paper} |")
     reused = [(c, results[c.key]["reused_from"]) for c in spec.cells() if "reused_from" in results.get(c.key, {})]
     if reused:
-        lines += ["", "Reused finished runs (every setting they record equals the cell's; their rows up to the "
+        lines += ["", "Reused finished runs (their settings checked equal to the cell's; their rows up to the "
                   "cell's env steps): " + "; ".join(f"{c.label} from `{run}`" for c, run in reused) + "."]
     return "\n".join(lines) + "\n"
 
@@ -577,9 +577,10 @@ def reuse_check(spec: Spec, c: Cell, argv: list, seeds: list) -> dict:
     with, ``Config.from_dict``'s legacy value or today's default, and listed as assumed;
     for DDPG and DDPG+HER the demo and imitator sections are not compared, as they read
     none of them), and each seed's evaluations must reach the cell's env steps (rounded
-    up to whole chunks, as goaljax.train rounds). ``query_spread``, which defaults to half the
-    run's length, is compared only under the paced rule, the one that reads it. SpecError
-    naming the first differences otherwise; else {"run", "rows_to", "assumed", "run_commit"}."""
+    up to whole chunks, as goaljax.train rounds). ``query_spread``, which defaults to half
+    the run's length, is compared only under the paced rule, the one that reads it.
+    SpecError naming the first differences otherwise; else {"run", "rows_to", "assumed",
+    "run_commit"}."""
     from goaljax import train
     from goaljax.algos import needs_demonstrator
     from goaljax.config import Config, validate
@@ -611,7 +612,7 @@ def reuse_check(spec: Spec, c: Cell, argv: list, seeds: list) -> dict:
             recorded = k in saved.get(sec, {})
             if not recorded:
                 assumed.append(f"{sec}.{k}")
-            if old[sec][k] != v:  # an unrecorded one compared as today's default resolves it for that run
+            if old[sec][k] != v:  # an unrecorded one compared as what such runs ran with
                 diffs.append(f"{k} = {old[sec][k]!r} {'there' if recorded else '(not recorded there: assumed)'}"
                              f", {v!r} in the cell")
     res = saved.get("resolved", {})
@@ -660,7 +661,7 @@ def reuse_copy(spec: Spec, step: Step) -> int:
     rundir.write_json(os.path.join(step.d, DONE), {"argv": step.argv, "reused_from": run, "rows_to": to,
                                                     "assumed": info["assumed"], "run_commit": info["run_commit"]})
     print(f"reused {run} (rows to {to:,} env steps" + (f"; {len(info['assumed'])} settings it does not record "
-          "taken as today's defaults" if info["assumed"] else "") + ")", file=sys.stderr)
+          "taken as what such runs ran with" if info["assumed"] else "") + ")", file=sys.stderr)
     return 0
 
 
