@@ -75,6 +75,7 @@ import json
 import math
 import os
 import sys
+import time
 import tomllib
 import typing
 
@@ -692,7 +693,7 @@ def main(argv=None) -> int:
         return 0
     from goaljax import train
 
-    failed = []
+    failed, took = [], []  # took: wall seconds of each program trained in this sitting
     for i, s in enumerate([] if a.table_only else todo):
         seed = "" if s.seed is None else f" seed {s.seed}"
         print(f"[{i + 1}/{len(todo)}] {s.key}{seed} ({s.action})", file=sys.stderr, flush=True)
@@ -701,7 +702,15 @@ def main(argv=None) -> int:
             while os.path.exists(f"{s.d}.unfinished-{k}"):
                 k += 1
             os.replace(s.d, f"{s.d}.unfinished-{k}")
+        t0 = time.perf_counter()
         code = reuse_copy(spec, s) if s.action == "reuse" else train.main(s.argv)
+        if s.action != "reuse" and code == 0:
+            took.append(time.perf_counter() - t0)
+            left = sum(1 for x in todo[i + 1:] if x.action != "reuse")
+            if left:
+                per = sum(took) / len(took)
+                print(f"sweep: {i + 1} of {len(todo)} programs done; {per / 60:.0f} min per program trained so far, "
+                      f"so ~{left * per / 60:.0f} min for the {left} left at that pace", file=sys.stderr, flush=True)
         if code in STOPPED:  # the run was stopped by a signal (with a checkpoint): so is the sweep
             print(f"sweep stopped at {s.key}; run the same command again to go on", file=sys.stderr)
             return code

@@ -213,6 +213,7 @@ def test_split_seeds_run_one_program_per_seed_and_merge_as_one(tmp_path, capsys)
     out = capsys.readouterr()
     assert "2 of their 2 one-seed programs" in out.err and out.out.count("--num_seeds 1") == 2
     assert sweep.main([spec, "--out", split]) == 0
+    assert "sweep: 1 of 2 programs done;" in capsys.readouterr().err  # the pace, with what is left
     assert sorted(os.listdir(os.path.join(split, "cells"))) == ["point2d", "point2d__seed=0", "point2d__seed=1"]
     rows = lambda d: [json.loads(ln) for ln in open(os.path.join(d, "cells", "point2d", "metrics.jsonl"))]
     a, b = rows(whole), rows(split)
