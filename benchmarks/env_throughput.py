@@ -31,25 +31,32 @@ TASKS = ["fetch_reach", "fetch_push", "fetch_pick_place", "fetch_slide"]
 HAND = ["hand_reach", "hand_block", "hand_egg", "hand_pen"]
 
 
+def rollout(env, n, record=False):
+    """The jitted program timed here: one episode (H steps) of n envs under uniform random
+    actions, ``jit(scan(vmap(env.step)))``; it returns the per-step physics rows with
+    ``record``, else the success flags."""
+    @jax.jit
+    def run(s, key):
+        def body(s, k):
+            a = jax.random.uniform(k, (n, env.action_size), minval=-1.0, maxval=1.0)
+            s = jax.vmap(env.step)(s, a)
+            return s, s.physics.row if record else s.success
+
+        return jax.lax.scan(body, s, jax.random.split(key, env.episode_length))
+
+    return run
+
+
+def reset_batch(env, n):
+    return jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n))
+
+
 def ours(env, n, repeats=2):
     """env steps/s of the jitted batched rollout; for native, also the per-step state rows
     of the same rollout (recorded by a second, untimed program)."""
     H = env.episode_length
-
-    def make_run(record):
-        @jax.jit
-        def run(s, key):
-            def body(s, k):
-                a = jax.random.uniform(k, (n, env.action_size), minval=-1.0, maxval=1.0)
-                s = jax.vmap(env.step)(s, a)
-                return s, s.physics.row if record else s.success
-
-            return jax.lax.scan(body, s, jax.random.split(key, H))
-
-        return run
-
-    s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n))
-    run = make_run(False)
+    s = reset_batch(env, n)
+    run = rollout(env, n)
     jax.block_until_ready(run(s, jax.random.PRNGKey(1)))  # compile
     best = np.inf
     for _ in range(repeats):
@@ -58,7 +65,7 @@ def ours(env, n, repeats=2):
         best = min(best, time.perf_counter() - t)
     rows = None
     if env.physics == "native":
-        _, r = make_run(True)(s, jax.random.PRNGKey(2))
+        _, r = rollout(env, n, record=True)(s, jax.random.PRNGKey(2))
         first = np.asarray(env.backend.to_state_row(s.physics))[None]
         rows = np.concatenate([first, np.asarray(env.backend.to_state_row(s.physics.replace(row=r)))])
     return n * H / best, rows

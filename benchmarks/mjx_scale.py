@@ -23,24 +23,15 @@ import time
 import jax
 import numpy as np
 
-from benchmarks.env_throughput import ours, raw_limit
+from benchmarks.env_throughput import ours, raw_limit, reset_batch, rollout
 from goaljax.envs import make
 
 
 def mjx_rate(env, n, repeats):
-    """(compile seconds, env steps/s) of one episode of n MJX envs on the default device."""
+    """(compile seconds, env steps/s) of env_throughput's rollout of n MJX envs on the
+    default device (one episode; compile = the first call minus the best timed one)."""
     H = env.episode_length
-
-    @jax.jit
-    def run(s, key):
-        def body(s, k):
-            a = jax.random.uniform(k, (n, env.action_size), minval=-1.0, maxval=1.0)
-            s = jax.vmap(env.step)(s, a)
-            return s, s.success
-
-        return jax.lax.scan(body, s, jax.random.split(key, H))
-
-    s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n))
+    run, s = rollout(env, n), reset_batch(env, n)
     t = time.perf_counter()
     jax.block_until_ready(run(s, jax.random.PRNGKey(1)))  # compile and a first run
     first = time.perf_counter() - t
