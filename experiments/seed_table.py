@@ -23,6 +23,7 @@ import re
 import statistics
 import sys
 
+from goaljax import rundir
 from goaljax.plot import first_reach, load_records
 from goaljax.sweep import DONE
 
@@ -50,13 +51,10 @@ def seed_runs(paths: list[str], partial: bool = False) -> dict:
 
 def queries(run: str) -> dict:
     """{seed: [query rows]} of a run (empty without queries.jsonl: not a GoAL run)."""
-    path = os.path.join(run, "queries.jsonl")
     out: dict = {}
-    if os.path.isfile(path):
-        for line in open(path):
-            if line.strip():
-                q = json.loads(line)
-                out.setdefault(q["seed"], []).append(q)
+    for line in rundir.read_lines(os.path.join(run, "queries.jsonl")):
+        q = json.loads(line)
+        out.setdefault(q["seed"], []).append(q)
     return out
 
 
@@ -64,12 +62,11 @@ def c_ratios(run: str) -> dict:
     """{seed: [conf_queried / conf_not_queried of each evaluation whose chunk queried]}: how
     much more uncertain the queried failures were than the scored ones passed over."""
     out: dict = {}
-    for line in open(os.path.join(run, "metrics.jsonl")):
-        if line.strip():
-            r = json.loads(line)
-            q, n = r.get("conf_queried"), r.get("conf_not_queried")
-            if r.get("queries_chunk") and q is not None and n:
-                out.setdefault(r["seed"], []).append(q / n)
+    for line in rundir.read_lines(os.path.join(run, "metrics.jsonl")):
+        r = json.loads(line)
+        q, n = r.get("conf_queried"), r.get("conf_not_queried")
+        if r.get("queries_chunk") and q is not None and n:
+            out.setdefault(r["seed"], []).append(q / n)
     return out
 
 
