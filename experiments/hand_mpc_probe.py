@@ -153,7 +153,12 @@ class Planner:
                 nominal = np.stack([shifted[np.argmin(np.abs(t - k))] for k in range(a.knots)])
             else:
                 nominal = np.concatenate([plan_knots[1:], plan_knots[-1:]])
-        return np.stack(actions)
+        return np.stack(actions), self.met(d.qpos[self.obj_q : self.obj_q + 7], goal)
+
+    def met(self, obj_qpos, goal):
+        """Whether the executed episode ended within the task's thresholds (the planner's own
+        check, on the env's model; the replay through the jitted env is what is reported)."""
+        return bool(self.env.is_success(jnp.asarray(obj_qpos, jnp.float32), jnp.asarray(goal, jnp.float32)))
 
 
 def replay(env, s0, actions):
@@ -192,6 +197,8 @@ def main(argv=None):
     p.add_argument("--plan_timestep", type=float, default=0.0,
                    help="plan on a copy of the model with this physics timestep (0: the env's 0.002 s); "
                         "the executed steps always use the env's model")
+    p.add_argument("--tries", type=int, default=1,
+                   help="plan the whole episode again from the same state until it meets the goal, at most this often")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", default=None, help="append one JSON line of results here")
     a = p.parse_args(argv)
@@ -203,11 +210,20 @@ def main(argv=None):
     goals = np.asarray(s0.desired_goal, np.float64)
     planner = Planner(env, a)
     acts, secs = [], []
+    tries, oks = [], []
     for i in range(a.goals):
         t0 = time.time()
-        acts.append(planner.episode(rows[i], goals[i]))
+        # a simulated demonstrator may plan the whole episode again (fresh samples) until the
+        # executed episode meets the goal, up to --tries times; the last attempt is kept
+        for k in range(a.tries):
+            ep, ok = planner.episode(rows[i], goals[i])
+            if ok:
+                break
+        acts.append(ep)
+        tries.append(k + 1)
+        oks.append(ok)
         secs.append(time.time() - t0)
-        print(f"goal {i}: {secs[-1]:.1f} s", flush=True)
+        print(f"goal {i}: {secs[-1]:.1f} s, {k + 1} tries, met {ok}", flush=True)
     s, per_step = replay(env, s0, np.stack(acts))
     per_step = np.asarray(per_step, bool)  # (H, goals): success after each env step
     d_pos, d_rot = map(np.asarray, env.goal_distances(s.achieved_goal, s.desired_goal))
@@ -222,7 +238,9 @@ def main(argv=None):
            "dz_cm_median": float(np.median(dz) * 100), "dxy_cm_median": float(np.median(dxy) * 100),
            # success at any step, not only the last: how much is reaching vs ending there
            "ever": float(per_step.any(0).mean()), "last10": float(per_step[-10:].any(0).mean()),
-           "s_per_episode": float(np.mean(secs))}
+           "tries_mean": float(np.mean(tries)),
+           # the planner's own check on the executed episode vs the jitted env's replay
+           "check_agrees": float(np.mean(np.asarray(oks) == np.asarray(s.success, bool))), "s_per_episode": float(np.mean(secs))}
     print(json.dumps(res), flush=True)
     if a.out:
         with open(a.out, "a") as f:
