@@ -65,6 +65,7 @@ class Planner:
         self.exec_data = mujoco.MjData(m)
         self.runner = mujoco.rollout.Rollout(nthread=a.threads)
         self.obj_q = env._obj_q
+        self.obj_vel = 1 + m.nq + env._obj_v  # the object's linear velocity in a full-physics state row
         r = np.asarray(m.actuator_ctrlrange, np.float64)
         self.center, self.half, self.lo, self.hi = (r[:, 1] + r[:, 0]) / 2, (r[:, 1] - r[:, 0]) / 2, r[:, 0], r[:, 1]
         self.nfull = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS)
@@ -133,8 +134,7 @@ class Planner:
             state, _ = self.runner.rollout(self.plan_m, self.datas, init, ctrl, initial_warmstart=warm)
             ends = state[:, self.plan_sub - 1 :: self.plan_sub]  # (S, horizon, nfull)
             obj = ends[..., 1 + self.obj_q : 8 + self.obj_q]
-            v0 = 1 + m.nq + self.env._obj_v
-            cost = self.cost(obj, goal, end, ends[..., v0 : v0 + 3], t_env)
+            cost = self.cost(obj, goal, end, ends[..., self.obj_vel : self.obj_vel + 3], t_env)
             best = int(np.argmin(cost))
             if a.temperature > 0:  # MPPI: the cost-weighted mean of the samples becomes the plan
                 w = np.exp(-(cost - cost.min()) / (a.temperature * max(np.std(cost), 1e-9)))
@@ -202,6 +202,8 @@ def main(argv=None):
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", default=None, help="append one JSON line of results here")
     a = p.parse_args(argv)
+    if a.tries < 1:
+        p.error(f"--tries must be at least 1, got {a.tries}")
     if a.to_end and a.knots:
         p.error("--to_end plans one action per env step: use it with --knots 0")
     env = make(a.task, "native", model="reference", num_threads=1)
