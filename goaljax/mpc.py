@@ -1,0 +1,394 @@
+"""A model-predictive demonstrator for the ShadowHand manipulation tasks (MuJoCo C).
+
+Predictive sampling, as in MuJoCo MPC (Howell et al. 2022): at every env step, from the
+episode's exact physics state, ``samples`` control sequences over ``horizon`` env steps
+are rolled out with ``mujoco.rollout`` on the planning model (the nominal plan kept as
+sample 0, the others the nominal plus N(0, sigma²) in action space); the cheapest one's
+first env step is executed on the env's own model and the plan is shifted by one step.
+Cost per planned env step t, on the object's pose against the goal::
+
+    min(d_pos / pos_scale + d_rot / rot_scale, cap) + drop · 1[object below 8 cm]
+
+(``cost quadratic``: the terms squared), summed over the plan; success is read at the
+episode's last step only, so with ``to_end`` the plans stop there (the horizon shrinks
+over the last steps) and that step's cost is weighted ``end_weight``. The planning model
+may integrate with a coarser physics timestep (``plan_timestep``: the same 0.04 s env
+step in fewer physics steps), which buys horizon; executed steps always use the env's.
+
+This module's defaults are the best setting measured on the reference models
+(experiments/results/hand_mpc_probe); it is slow (tens of seconds per 100-step episode
+on one core), so it serves where demos are few: a demo file recorded once
+(``python -m goaljax.mpc``, read by ``--demos FILE``), or GoAL's queries answered
+between chunks (``--expert mpc``, the host-query path goaljax.teach uses).
+
+    python -m goaljax.mpc --task hand_block --goals 400 --out demos/hand_block_mpc.npz
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+TASKS = ("hand_block", "hand_egg", "hand_pen")
+COSTS = ("linear", "quadratic")
+DROPPED_Z = 0.08  # the object rests at z 0.14-0.18 m on the palm; below 8 cm it fell
+
+
+class MPCError(ValueError):
+    pass
+
+
+def _f(default, help_):
+    return dataclasses.field(default=default, metadata={"help": help_})
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """The planner's settings (defaults: the best measured on hand_block and hand_egg)."""
+
+    samples: int = _f(32, "control sequences rolled out per env step (the nominal plan is one of them)")
+    horizon: int = _f(24, "planned env steps")
+    knots: int = _f(0, "spline knots over the horizon, linear between them (0: one action per env step)")
+    sigma: float = _f(0.25, "sample std in action space ([-1, 1])")
+    pos_scale: float = _f(0.0, "metres per unit of position cost (0: the task's success threshold)")
+    rot_scale: float = _f(0.1, "radians per unit of rotation cost")
+    cost: str = _f("linear", "cost shape: linear (d_pos/pos_scale + d_rot/rot_scale) or quadratic (squares)")
+    cap: float = _f(1e9, "cap on a step's pose cost")
+    drop: float = _f(1e4, "cost per planned step with the object below 8 cm (dropped)")
+    terminal: float = _f(3.0, "weight of a plan's last step when it is not the episode's last")
+    to_end: bool = _f(True, "plan no further than the episode's last step, where success is read")
+    end_weight: float = _f(30.0, "weight of the episode's last step once a plan reaches it (to_end)")
+    plan_timestep: float = _f(0.008, "physics timestep of the planning model (0: the env's own)")
+    temperature: float = _f(0.0, "MPPI: the next plan is the samples' mean weighted by exp(-cost / (T * SD of "
+                                 "the costs)) (0: the best sample)")
+    switch: int = _f(0, "env step before which the position term is scaled by pos_early")
+    pos_early: float = _f(1.0, "the position term's scale before switch")
+    vel: float = _f(0.0, "cost per planned step per 0.1 m/s of object speed")
+    tries: int = _f(1, "plan the episode again from its start until it meets the goal, at most this often")
+    threads: int = _f(1, "rollout threads")
+
+
+def check(cfg: MPCConfig, env) -> None:
+    """MPCError (one line) for settings the planner cannot use on ``env``."""
+    if env.name not in TASKS:
+        raise MPCError(f"the MPC demonstrator plans {', '.join(TASKS)}, not {env.name}")
+    for name in ("samples", "horizon", "tries", "threads"):
+        if getattr(cfg, name) < 1:
+            raise MPCError(f"--{name} must be at least 1, got {getattr(cfg, name)}")
+    if cfg.knots and not 2 <= cfg.knots <= cfg.horizon:
+        raise MPCError(f"--knots must be 0 or 2 to --horizon ({cfg.horizon}), got {cfg.knots}")
+    if cfg.to_end and cfg.knots:
+        raise MPCError("--to_end plans one action per env step: use it with --knots 0 (or --no-to_end)")
+    if cfg.cost not in COSTS:
+        raise MPCError(f"unknown --cost {cfg.cost!r}; valid: {', '.join(COSTS)}")
+    for name in ("sigma", "rot_scale", "cap"):
+        if not getattr(cfg, name) > 0:
+            raise MPCError(f"--{name} must be positive, got {getattr(cfg, name):g}")
+    if cfg.pos_scale < 0 or cfg.plan_timestep < 0 or cfg.temperature < 0:
+        raise MPCError("--pos_scale, --plan_timestep and --temperature must be >= 0")
+    plan_substeps(cfg, env)
+
+
+def plan_substeps(cfg: MPCConfig, env) -> int:
+    """Physics steps of the planning model per env step."""
+    step = env.n_substeps * env.mj_model.opt.timestep
+    if not cfg.plan_timestep:
+        return env.n_substeps
+    n = int(round(step / cfg.plan_timestep))
+    if n < 1 or abs(n * cfg.plan_timestep - step) > 1e-9:
+        raise MPCError(f"--plan_timestep {cfg.plan_timestep:g} must divide the env step ({step:g} s)")
+    return n
+
+
+def quat_angle(qa, qb):
+    """Rotation angle 2·arccos(w of qa·conj(qb)) as the reference computes it (no abs)."""
+    w = np.sum(np.asarray(qa) * np.asarray(qb), axis=-1)
+    return 2.0 * np.arccos(np.clip(w, -1.0, 1.0))
+
+
+class Planner:
+    """Predictive sampling on one env's model; ``episode(row, goal, rng)`` plans and
+    executes one whole episode from integration-state ``row``."""
+
+    def __init__(self, env, cfg: MPCConfig = MPCConfig(), seed: int = 0):
+        import mujoco
+        import mujoco.rollout
+
+        check(cfg, env)
+        self.env, self.cfg = env, cfg
+        m = self.m = env.mj_model
+        self.plan_sub = plan_substeps(cfg, env)
+        self.plan_m = m
+        if cfg.plan_timestep:
+            self.plan_m = copy.copy(m)
+            self.plan_m.opt.timestep = cfg.plan_timestep
+        self.datas = [mujoco.MjData(self.plan_m) for _ in range(cfg.threads)]
+        self.exec_data = mujoco.MjData(m)
+        self.runner = mujoco.rollout.Rollout(nthread=cfg.threads)
+        self.obj_q = env._obj_q
+        self.obj_vel = 1 + m.nq + env._obj_v  # the object's linear velocity in a full-physics state row
+        r = np.asarray(m.actuator_ctrlrange, np.float64)
+        self.center, self.half, self.lo, self.hi = (r[:, 1] + r[:, 0]) / 2, (r[:, 1] - r[:, 0]) / 2, r[:, 0], r[:, 1]
+        self.nu = m.nu
+        self.nfull = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        self.pos_scale = cfg.pos_scale or env.distance_threshold
+        self.rng = np.random.default_rng(seed)
+
+    def ctrl(self, u):
+        return np.clip(self.center + u * self.half, self.lo, self.hi)
+
+    def expand(self, knots):
+        """(S, K, nu) knots -> (S, horizon, nu) per-env-step actions (linear between knots)."""
+        c = self.cfg
+        if c.knots == 0:
+            return knots
+        t = np.linspace(0, c.knots - 1, c.horizon)
+        i0 = np.floor(t).astype(int).clip(0, c.knots - 2)
+        w = (t - i0)[None, :, None]
+        return knots[:, i0] * (1 - w) + knots[:, i0 + 1] * w
+
+    def cost(self, obj_qpos, goal, end=None, obj_vel=None, t0=0):
+        """obj_qpos (S, T, 7) at each planned env step's end -> (S,) cost; ``end``: the last
+        step's weight when it is the episode's last step (``to_end``)."""
+        import jax.numpy as jnp
+
+        c = self.cfg
+        d_pos = np.linalg.norm(obj_qpos[..., :3] - goal[:3], axis=-1)
+        if self.env.ignore_z:  # pen: the goal's z Euler angle is copied into the achieved one
+            d_rot = np.asarray(self.env.goal_distances(jnp.asarray(obj_qpos, jnp.float32),
+                                                       jnp.broadcast_to(jnp.asarray(goal, jnp.float32),
+                                                                        obj_qpos.shape)))[1]
+        else:
+            d_rot = quat_angle(obj_qpos[..., 3:], goal[3:])
+        t = t0 + 1 + np.arange(obj_qpos.shape[1])
+        d_pos = d_pos * np.where(t < c.switch, c.pos_early, 1.0)
+        if c.cost == "linear":  # no quadratic blow-up far from the goal: both terms keep pulling
+            j = np.minimum(d_pos / self.pos_scale + d_rot / c.rot_scale, c.cap)
+        else:
+            j = np.minimum((d_pos / self.pos_scale) ** 2 + (d_rot / c.rot_scale) ** 2, c.cap)
+        j = j + c.drop * (obj_qpos[..., 2] < DROPPED_Z)
+        if c.vel:
+            j = j + c.vel * np.linalg.norm(obj_vel, axis=-1) / 0.1
+        j[:, -1] *= end if end is not None else c.terminal
+        return j.sum(-1)
+
+    def plan_once(self, row, goal, rng):
+        """One episode from ``row`` toward ``goal``: ((H, nu) float32 actions, met)."""
+        import mujoco
+
+        from goaljax.envs.physics.base import STATE_SPEC
+
+        c, m, d = self.cfg, self.m, self.exec_data
+        H = self.env.episode_length
+        K = c.knots if c.knots else c.horizon
+        nominal = np.zeros((K, self.nu))
+        mujoco.mj_setState(m, d, np.asarray(row, np.float64), STATE_SPEC)
+        actions = []
+        full = np.empty(self.nfull)
+        for t_env in range(H):
+            mujoco.mj_getState(m, d, full, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+            k = min(K, H - t_env) if c.to_end else K
+            end = c.end_weight if c.to_end and t_env + k == H else None
+            nominal = nominal[:k]
+            noise = rng.normal(0.0, c.sigma, (c.samples, k, self.nu))
+            noise[0] = 0.0
+            knots = np.clip(nominal[None] + noise, -1.0, 1.0)
+            u = self.expand(knots)  # (S, horizon, nu)
+            ctrl = np.repeat(self.ctrl(u), self.plan_sub, axis=1)
+            init = np.broadcast_to(full, (c.samples, self.nfull))
+            warm = np.broadcast_to(d.qacc_warmstart, (c.samples, m.nv))
+            state, _ = self.runner.rollout(self.plan_m, self.datas, init, ctrl, initial_warmstart=warm)
+            ends = state[:, self.plan_sub - 1 :: self.plan_sub]  # (S, horizon, nfull)
+            obj = ends[..., 1 + self.obj_q : 8 + self.obj_q]
+            cost = self.cost(obj, goal, end, ends[..., self.obj_vel : self.obj_vel + 3], t_env)
+            if c.temperature > 0:  # MPPI: the cost-weighted mean of the samples becomes the plan
+                w = np.exp(-(cost - cost.min()) / (c.temperature * max(np.std(cost), 1e-9)))
+                plan_knots = np.tensordot(w / w.sum(), knots, axes=1)
+                plan_u = self.expand(plan_knots[None])[0]
+            else:  # predictive sampling: the best sample
+                best = int(np.argmin(cost))
+                plan_knots, plan_u = knots[best], u[best]
+            act = plan_u[0].astype(np.float32)  # what env.step receives
+            actions.append(act)
+            d.ctrl[:] = self.ctrl(act.astype(np.float64))
+            mujoco.mj_step(m, d, nstep=self.env.n_substeps)
+            if c.knots:  # shift the plan by one env step
+                t = np.linspace(0, c.knots - 1, c.horizon)
+                shifted = np.concatenate([plan_u[1:], plan_u[-1:]])
+                nominal = np.stack([shifted[np.argmin(np.abs(t - j))] for j in range(c.knots)])
+            else:
+                nominal = np.concatenate([plan_knots[1:], plan_knots[-1:]])
+        return np.stack(actions), self.met(d.qpos[self.obj_q : self.obj_q + 7], goal)
+
+    def episode(self, row, goal, rng=None):
+        """Plan the episode, again from its start (fresh samples) while it misses the goal,
+        at most ``tries`` times: ((H, nu) actions, met, tries used); the last try is kept."""
+        rng = self.rng if rng is None else rng
+        for k in range(self.cfg.tries):
+            u, ok = self.plan_once(row, np.asarray(goal, np.float64), rng)
+            if ok:
+                break
+        return u, ok, k + 1
+
+    def met(self, obj_qpos, goal) -> bool:
+        """The task's success on the executed state (the planner's own check)."""
+        import jax.numpy as jnp
+
+        return bool(self.env.is_success(jnp.asarray(obj_qpos, jnp.float32), jnp.asarray(goal, jnp.float32)))
+
+
+def replayer(env):
+    """jit(s0, (H, nu) actions) -> (obs (H+1, o), ag (H+1, g), final success): the env's
+    own record of an executed plan (the same code training uses)."""
+    import jax
+    import jax.numpy as jnp
+
+    def run(s0, u):
+        def step(s, a):
+            s = env.step(s, a)
+            return s, (s.obs, s.achieved_goal)
+
+        s_T, (obs, ag) = jax.lax.scan(step, s0, u)
+        return (jnp.concatenate([s0.obs[None], obs]), jnp.concatenate([s0.achieved_goal[None], ag]), s_T.success)
+
+    return jax.jit(run)
+
+
+def demo_from(planner: Planner, replay, s0, rng) -> tuple[dict, float, int]:
+    """One demonstration from env state ``s0`` (its physics and goal): (episode dict with
+    demofile's fields, seconds, tries)."""
+    t0 = time.time()
+    row = planner.env.backend.to_state_row(s0.physics)
+    u, _, tries = planner.episode(row, np.asarray(s0.desired_goal, np.float64), rng)
+    obs, ag, ok = replay(s0, u)
+    ep = {"obs": np.asarray(obs), "ag": np.asarray(ag), "g": np.asarray(s0.desired_goal), "u": u,
+          "ok": float(ok)}
+    return ep, time.time() - t0, tries
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson interval of k successes in n."""
+    if n == 0:
+        return 0.0, 1.0
+    p = k / n
+    den = 1 + z * z / n
+    mid = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return max(0.0, mid - half), min(1.0, mid + half)
+
+
+# ----- recording a demo file ------------------------------------------------------------------
+@dataclass(frozen=True)
+class RecordConfig:
+    task: str = _f("hand_block", f"task: {', '.join(TASKS)}")
+    goals: int = _f(400, "demonstrations toward sampled goals (a rerun with more goals extends the file)")
+    out: Optional[str] = _f(None, "demo file to write (required); rewritten atomically after each demo, and an "
+                                  "existing one with the same settings is continued")
+    seed: int = _f(0, "seed of the sampled goals (goal i: fold_in(PRNGKey(seed), i)) and of the planner's samples")
+    model: str = _f("reference", "the env's model (the planner plans on it)")
+
+
+def add_flags(p, cls) -> None:
+    for f in dataclasses.fields(cls):
+        kind = type(f.default) if f.default is not None else str
+        if kind is bool:
+            p.add_argument(f"--{f.name}", action=argparse.BooleanOptionalAction, default=f.default,
+                           help=f.metadata["help"])
+        else:
+            p.add_argument(f"--{f.name}", type=kind, default=f.default, help=f.metadata["help"],
+                           metavar=kind.__name__.upper())
+
+
+def _meta(rc: RecordConfig, cfg: MPCConfig) -> dict:
+    return {"task": rc.task, "by": "mpc", "seed": rc.seed, "model": rc.model, "planner": dataclasses.asdict(cfg)}
+
+
+def record(rc: RecordConfig, cfg: MPCConfig, say=print) -> dict:
+    """Plan ``rc.goals`` demos into ``rc.out`` (continuing a file with the same settings);
+    returns the file's meta. MPCError (one line) on bad settings or a file that differs."""
+    import jax
+
+    from goaljax import demofile
+    from goaljax.envs import make
+
+    if rc.out is None:
+        raise MPCError("--out FILE is required (the demo file to write)")
+    if rc.task not in TASKS:
+        raise MPCError(f"unknown --task {rc.task!r}; the MPC demonstrator plans {', '.join(TASKS)}")
+    if rc.goals < 1:
+        raise MPCError(f"--goals must be at least 1, got {rc.goals}")
+    env = make(rc.task, "native", model=rc.model, num_threads=1)
+    check(cfg, env)
+    want = _meta(rc, cfg)
+    eps, secs, tries = [], [], []
+    if os.path.exists(rc.out):
+        try:
+            arrays, meta = demofile.load(rc.out, env)
+        except demofile.DemoFileError as e:
+            raise MPCError(f"--out {rc.out} exists and is not this task's demo file ({e}); nothing is overwritten")
+        have = {k: meta.get(k) for k in want}
+        if have != want:
+            diff = sorted(k for k in want if have[k] != want[k])
+            raise MPCError(f"--out {rc.out} holds demos recorded with other settings ({', '.join(diff)}); "
+                           f"pass another --out (nothing is overwritten)")
+        n = arrays["ok"].shape[0]
+        eps = [{k: arrays[k][i] for k in demofile.FIELDS} for i in range(n)]
+        secs, tries = list(meta.get("seconds", [])), list(meta.get("tries", []))
+        say(f"mpc: {rc.out} holds {n} demos with these settings; continuing to {rc.goals}")
+    if len(eps) >= rc.goals:
+        say(f"mpc: {rc.out} already holds {len(eps)} demos (>= --goals {rc.goals}): nothing to do")
+        return meta
+    planner = Planner(env, cfg, rc.seed)
+    replay = replayer(env)
+    reset = jax.jit(env.reset)
+    base = jax.random.PRNGKey(rc.seed)
+    for i in range(len(eps), rc.goals):
+        s0 = reset(jax.random.fold_in(base, i))
+        ep, s, k = demo_from(planner, replay, s0, np.random.default_rng([rc.seed, i]))
+        eps.append(ep)
+        secs.append(round(s, 2))
+        tries.append(k)
+        ok = [e["ok"] > 0.5 for e in eps]
+        meta = {**want, "n": len(eps), "success": float(np.mean(ok)), "seconds": secs, "tries": tries,
+                "seconds_per_demo": round(float(np.mean(secs)), 2)}
+        demofile.save(rc.out, {f: np.stack([e[f] for e in eps]) for f in demofile.FIELDS}, meta)
+        lo, hi = wilson(sum(ok), len(ok))
+        say(f"mpc: demo {i + 1}/{rc.goals}: {s:.1f} s, {k} {'try' if k == 1 else 'tries'}, "
+            f"{'met' if ok[-1] else 'missed'}; {sum(ok)} of {len(ok)} met ({sum(ok) / len(ok):.3f}, 95 % "
+            f"{lo:.2f}-{hi:.2f})")
+    return meta
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m goaljax.mpc", allow_abbrev=False,
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                                description="Record model-predictive demonstrations of a ShadowHand manipulation "
+                                            "task into a demo file (goaljax.train --demos FILE reads it).")
+    g = p.add_argument_group("record")
+    add_flags(g, RecordConfig)
+    g = p.add_argument_group("planner")
+    add_flags(g, MPCConfig)
+    ns = vars(p.parse_args(argv))
+    rc = RecordConfig(**{f.name: ns[f.name] for f in dataclasses.fields(RecordConfig)})
+    cfg = MPCConfig(**{f.name: ns[f.name] for f in dataclasses.fields(MPCConfig)})
+    try:
+        meta = record(rc, cfg, say=lambda s: print(s, file=sys.stderr, flush=True))
+    except MPCError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps({k: meta[k] for k in ("task", "n", "success", "seconds_per_demo") if k in meta}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

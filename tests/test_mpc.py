@@ -1,0 +1,99 @@
+"""The model-predictive hand demonstrator: its cost, its demo files, their resumption."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from goaljax import demofile, mpc
+
+TINY = mpc.MPCConfig(samples=3, horizon=2)  # a whole 100-step episode in about a second
+
+
+@pytest.fixture(scope="module")
+def block():
+    from goaljax.envs import make
+
+    return make("hand_block", "native", model="reference", num_threads=1)
+
+
+def test_cost_linear_and_end_weight_by_hand(block):
+    p = mpc.Planner(block, mpc.MPCConfig(drop=100.0))
+    goal = np.array([1.0, 0.0, 0.2, 1.0, 0.0, 0.0, 0.0])
+    half = np.cos(0.25), np.sin(0.25)  # a 0.5 rad turn about x
+    obj = np.zeros((2, 2, 7))
+    obj[0, 0] = [1.0, 0.0, 0.2, 1.0, 0.0, 0.0, 0.0]  # on the goal
+    obj[0, 1] = [1.0, 0.02, 0.2, half[0], half[1], 0.0, 0.0]  # 2 cm off, 0.5 rad off
+    obj[1, 0] = [1.0, 0.0, 0.05, 1.0, 0.0, 0.0, 0.0]  # 15 cm below, dropped (z < 8 cm)
+    obj[1, 1] = obj[0, 0]
+    c = p.cost(obj, goal, end=30.0)
+    # pos_scale 0 is the task's threshold (1 cm), rot_scale 0.1 rad; the last step x30
+    assert c[0] == pytest.approx(0.0 + 30 * (2.0 + 5.0), rel=1e-6)
+    assert c[1] == pytest.approx(15.0 + 100.0 + 0.0, rel=1e-6)
+    assert p.cost(obj, goal)[0] == pytest.approx(3 * 7.0, rel=1e-6)  # not the episode's end: terminal 3
+
+
+def test_bad_settings_fail_in_one_line(block):
+    for cfg, word in [(dataclasses.replace(TINY, samples=0), "--samples"),
+                      (dataclasses.replace(TINY, plan_timestep=0.03), "--plan_timestep"),
+                      (dataclasses.replace(TINY, knots=2), "--knots 0"),
+                      (dataclasses.replace(TINY, cost="cubic"), "--cost")]:
+        with pytest.raises(mpc.MPCError, match=word) as e:
+            mpc.check(cfg, block)
+        assert "\n" not in str(e.value)
+    from goaljax.envs import make
+
+    with pytest.raises(mpc.MPCError, match="hand_block, hand_egg, hand_pen"):
+        mpc.check(TINY, make("fetch_reach", "native"))
+
+
+def test_executed_plan_is_the_envs_own_episode(block):
+    """The planner executes on MuJoCo C; the recorded episode is the jitted env's replay of
+    its actions: the two end in the same object pose, bit for bit (float32)."""
+    import jax
+
+    p = mpc.Planner(block, TINY)
+    s0 = jax.jit(block.reset)(jax.random.PRNGKey(3))
+    ep, secs, tries = mpc.demo_from(p, mpc.replayer(block), s0, np.random.default_rng(0))
+    q = p.exec_data.qpos[p.obj_q: p.obj_q + 7].astype(np.float32)
+    np.testing.assert_array_equal(ep["ag"][-1], q)
+    np.testing.assert_array_equal(ep["obs"][0], np.asarray(s0.obs))
+    assert ep["ok"] == float(p.met(q, np.asarray(s0.desired_goal))) and tries == 1
+    assert ep["u"].shape == (100, 20) and np.abs(ep["u"]).max() <= 1.0
+    assert not np.allclose(ep["u"], 0.0)  # it planned something
+
+
+@pytest.mark.timeout(300)
+def test_record_resumes_and_refuses_other_settings(tmp_path, block):
+    a, b = str(tmp_path / "a.npz"), str(tmp_path / "b.npz")
+    said = []
+    mpc.record(mpc.RecordConfig(goals=2, out=a, seed=5), TINY, say=said.append)
+    mpc.record(mpc.RecordConfig(goals=1, out=b, seed=5), TINY, say=said.append)
+    mpc.record(mpc.RecordConfig(goals=2, out=b, seed=5), TINY, say=said.append)  # continues
+    assert any("holds 1 demos" in s for s in said)
+    (xa, ma), (xb, mb) = demofile.load(a, block), demofile.load(b, block)
+    for k in demofile.FIELDS:  # goal i and its samples depend on (seed, i) only
+        np.testing.assert_array_equal(xa[k], xb[k])
+    assert mb["n"] == 2 and len(mb["seconds"]) == 2 and mb["by"] == "mpc" and mb["planner"]["samples"] == 3
+    assert not np.array_equal(xa["g"][0], xa["g"][1])
+    said.clear()
+    mpc.record(mpc.RecordConfig(goals=2, out=b, seed=5), TINY, say=said.append)
+    assert said and "nothing to do" in said[-1]
+    before = open(b, "rb").read()
+    with pytest.raises(mpc.MPCError, match="other settings .*planner"):
+        mpc.record(mpc.RecordConfig(goals=3, out=b, seed=5), dataclasses.replace(TINY, samples=4))
+    with pytest.raises(mpc.MPCError, match="other settings .*seed"):
+        mpc.record(mpc.RecordConfig(goals=3, out=b, seed=6), TINY)
+    assert open(b, "rb").read() == before  # nothing overwritten
+
+
+def test_cli_errors_before_any_planning(capsys):
+    assert mpc.main(["--task", "hand_reach", "--out", "x.npz"]) == 2
+    assert "hand_block, hand_egg, hand_pen" in capsys.readouterr().err
+    assert mpc.main(["--goals", "3"]) == 2
+    assert "--out FILE is required" in capsys.readouterr().err
+
+
+def test_wilson():
+    lo, hi = mpc.wilson(4, 20)
+    assert (round(lo, 2), round(hi, 2)) == (0.08, 0.42)
