@@ -114,7 +114,8 @@ class RunConfig:
 
 @dataclass(frozen=True)
 class GoalConfig:
-    expert: str = _f("shipped", "demonstrator: shipped (the package's expert for the task), scripted, or a PATH")
+    expert: str = _f("shipped", "demonstrator: shipped (the package's expert for the task), scripted, mpc (the model-predictive "
+                               "planner of goaljax.mpc, hand manipulation tasks, GoAL's queries only), or a PATH")
     confidence: str = _f("bayesian", "imitator confidence: bayesian (MC dropout, Eq. 6), quantile (Eqs. 4-5), "
                                      "none (query failed episodes at random)")
     num_dropout_masks: int = _f(500, "dropout masks D for bayesian confidence (paper: 500; grid 100/500/1000)")

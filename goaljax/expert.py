@@ -34,6 +34,7 @@ from goaljax.rundir import MANIFEST, PARAMS, POLICY_KEYS, read_json, read_params
 
 EXPERT_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "experts")
 SCRIPTED = "scripted"
+MPC = "mpc"  # the model-predictive hand demonstrator (goaljax.mpc), which plans outside the graph
 SCRIPTED_TASKS = ("point2d", "fetch_reach", "fetch_push", "fetch_pick_place", "fetch_slide", "hand_reach")
 
 
@@ -124,6 +125,22 @@ def load(task: str, path: str | None = None, env=None) -> Expert:
                   float(man["clip_obs"]), float(man["norm_clip"]), man, d)
 
 
+def outside_graph(task: str) -> Callable:
+    """``--expert mpc``'s stand-in inside the graph: the planner answers GoAL's queries
+    between chunks (goaljax.mpc.QueryPlanner), so a traced call is a bug, said in one line."""
+    from goaljax.mpc import TASKS
+
+    if task not in TASKS:
+        raise ExpertError(f"{task}: the MPC demonstrator plans {', '.join(TASKS)}; use the shipped expert, "
+                          "--expert scripted or --expert PATH")
+
+    def f(o, g, key=None):
+        raise TypeError("--expert mpc plans outside the graph: it answers GoAL's queries only "
+                        "(record demos for the other algorithms with python -m goaljax.mpc, then --demos FILE)")
+
+    return f
+
+
 def scripted(task: str) -> Callable:
     if task not in SCRIPTED_TASKS:
         raise ExpertError(f"{task}: no scripted controller (scripted: {', '.join(SCRIPTED_TASKS)}); "
@@ -134,9 +151,11 @@ def scripted(task: str) -> Callable:
 
 
 def resolve(task: str, spec: str | None, env=None) -> Callable:
-    """``--expert`` values: None/'shipped' → the shipped expert, 'scripted', or a PATH."""
+    """``--expert`` values: None/'shipped' → the shipped expert, 'scripted', 'mpc', or a PATH."""
     if spec == SCRIPTED:
         return scripted(task)
+    if spec == MPC:
+        return outside_graph(task)
     if spec in (None, "", "shipped"):
         return load(task, env=env)
     return load(task, spec, env=env)

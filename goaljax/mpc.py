@@ -39,6 +39,8 @@ from typing import Optional
 
 import numpy as np
 
+from goaljax.hostq import HostAnswers, Query, fresh_line, new_queries
+
 TASKS = ("hand_block", "hand_egg", "hand_pen")
 COSTS = ("linear", "quadratic")
 DROPPED_Z = 0.08  # the object rests at z 0.14-0.18 m on the palm; below 8 cm it fell
@@ -285,6 +287,54 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     mid = (p + z * z / (2 * n)) / den
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
     return max(0.0, mid - half), min(1.0, mid + half)
+
+
+# ----- answering GoAL's queries (--expert mpc) ---------------------------------------------
+class QueryPlanner(HostAnswers):
+    """goaljax.train's hook for ``--expert mpc``: GoAL's queries trigger inside the graph as
+    usual, but their demos are planned here, at the chunk's end, from each query's initial
+    physics state and goal (the host-query path goaljax.teach uses: the query's place in
+    the budget is reserved until its demo enters Ω through ``GoalTrainer.answer``, before
+    the chunk's checkpoint is written). So a demo enters Ω at the end of the chunk it was
+    asked in, not in the same iteration as with an in-graph expert. Each query is a line of
+    the run's queries.jsonl (answered_by "mpc", its seconds and whether it met its goal);
+    its samples are drawn from (seed, iteration, slot): a resumed run plans the same."""
+
+    prog = "python -m goaljax.train"
+
+    def __init__(self, cfg: MPCConfig, logdir: str, say=None):
+        self.cfg, self.logdir = cfg, logdir
+        self.say = say or (lambda s: print(s, file=sys.stderr, flush=True))
+        self.asked = 0
+
+    def start(self, tr, env, carry, seeds, per_iter):
+        import jax
+
+        self.tr, self.seeds, self.per_iter = tr, list(seeds), per_iter
+        self.eval_every = tr.cfg.run.eval_every
+        self._answer = jax.jit(jax.vmap(tr.answer))
+        self._decline = jax.jit(jax.vmap(tr.decline))
+        self.planner = Planner(env, self.cfg)
+        self.replay = replayer(env)
+        self.reset_to = jax.jit(env.reset_to)
+        pend = np.asarray(carry.pending)
+        if pend.any():  # raised before the run stopped, never answered: back to the budget
+            carry = self._decline(carry, jax.numpy.asarray(pend))
+        return carry
+
+    def after_chunk(self, carry, m, ci, steps):
+        import jax
+
+        answers = []
+        for (_, _, j), kw in new_queries(m, self.seeds, ci, self.eval_every, self.per_iter):
+            self.asked += 1
+            q = Query(id=self.asked, **kw)
+            s0 = self.reset_to(jax.tree.map(jax.numpy.asarray, q.physics), jax.numpy.asarray(q.goal))
+            ep, secs, _ = demo_from(self.planner, self.replay, s0, np.random.default_rng([q.seed, q.iteration, j]))
+            answers.append((q, ep, "mpc", secs))
+            self.say(f"{fresh_line()}mpc: seed {q.seed}, query at iteration {q.iteration}: planned in {secs:.1f} s, "
+                     f"{'met' if ep['ok'] > 0.5 else 'missed'} its goal")
+        return self.apply(carry, answers, ci + 1)  # into Ω, each a line of queries.jsonl
 
 
 # ----- recording a demo file ------------------------------------------------------------------

@@ -46,8 +46,10 @@ import time
 from collections import OrderedDict
 from dataclasses import dataclass
 from http.server import BaseHTTPRequestHandler, HTTPServer
-from typing import Any, Optional
+from typing import Optional
 from urllib.parse import parse_qs, urlparse
+
+from goaljax.hostq import HostAnswers, Query, jax_host, new_queries
 
 TASKS = ("point2d", "fetch_reach", "fetch_push", "fetch_pick_place", "fetch_slide")
 UNANSWERED = ("none", "expert")
@@ -193,29 +195,6 @@ class Scene:
 
         self._gl.submit(shut).result()
         self._gl.shutdown()
-
-
-@dataclass
-class Query:
-    """One demonstration asked of the person: where the episode starts and its goal."""
-
-    id: int
-    seed: int  # the run's seed (record: the goal's index)
-    chunk: int
-    iteration: int
-    env_steps: int
-    goal: Any  # (goal,) numpy
-    physics: Any  # the env's physics state (numpy pytree), the episode's first
-    c: Optional[float]
-    threshold: Optional[float]
-    raised: float = dataclasses.field(default_factory=time.time)
-    # while driven
-    state: Any = None
-    obs: list = dataclasses.field(default_factory=list)
-    ag: list = dataclasses.field(default_factory=list)
-    u: list = dataclasses.field(default_factory=list)
-    started: Optional[float] = None
-    driven: int = 0  # steps the person took (the rest of H is padding)
 
 
 class Broker:
@@ -465,10 +444,9 @@ class _Handler(BaseHTTPRequestHandler):
 
 
 # ----- the trainer hook -------------------------------------------------------------------------
-class Teacher:
+class Teacher(HostAnswers):
     """goaljax.train's hook: queries out to the Broker at each chunk's end, answers in."""
 
-    SLOTS = 4  # answers applied per compiled call (more are applied in several calls)
     prog = "python -m goaljax.teach"  # what resumes a teach run (goaljax.train's messages say it)
 
     def __init__(self, broker: Broker, tc: TeachConfig, logdir: str):
@@ -497,17 +475,8 @@ class Teacher:
     def after_chunk(self, carry, m, ci, steps):
         import numpy as np
 
-        from goaljax.train import _finite  # queries.jsonl's rounding of C and t_qry
-
-        mask = np.asarray(m["query_mask"])  # (S, K, cap)
-        goals, cs, thr = np.asarray(m["query_goals"]), np.asarray(m["query_c"]), np.asarray(m["query_threshold"])
-        phys = jax_host(m["query_physics"])
-        for i, s in enumerate(self.seeds):
-            for k, j in zip(*np.nonzero(mask[i])):
-                it = ci * self.eval_every + int(k) + 1
-                self.broker.raise_query(seed=s, chunk=ci + 1, iteration=it, env_steps=it * self.per_iter,
-                                        goal=goals[i, k, j], physics=pick(phys, (i, k, j)),
-                                        c=_finite(cs[i, k, j]), threshold=_finite(thr[i, k]))
+        for _, kw in new_queries(m, self.seeds, ci, self.eval_every, self.per_iter):
+            self.broker.raise_query(**kw)
         for q in self.broker.overdue(self.tc.answer_timeout):
             with self.broker.lock:
                 self.broker.stats["timed_out"] += 1
@@ -534,67 +503,6 @@ class Teacher:
         eps, ok = self._expert(jax_tree(q.physics), jax.numpy.asarray(q.goal), jax.random.PRNGKey(q.id))
         self.broker.answered_by_expert(q, {"obs": np.asarray(eps.obs), "ag": np.asarray(eps.ag),
                                            "g": np.asarray(eps.g), "u": np.asarray(eps.u), "ok": float(ok)})
-
-    def apply(self, carry, answers: list, chunk: int):
-        """Each answer into its seed's carry: demos through ``GoalTrainer.answer``, declined
-        or unanswered queries through ``decline``; each logged to queries.jsonl under the
-        ``chunk`` whose checkpoint first holds it (a resume from an earlier one drops the
-        line with the answer)."""
-        import jax.numpy as jnp
-        import numpy as np
-
-        from goaljax import demofile, replay
-
-        if not answers:
-            return carry
-        S, env = len(self.seeds), self.tr.base.env
-        declines = np.zeros(S, np.int32)
-        demos = [[] for _ in range(S)]
-        for q, ep, who, secs in answers:
-            i = self.seeds.index(q.seed)
-            if ep is None:
-                declines[i] += 1
-            else:
-                demos[i].append(ep)
-            self._log(q, ep, who, secs, chunk)
-        if declines.any():
-            carry = self._decline(carry, jnp.asarray(declines))
-        # an empty slot: one demo's arrays, zeros (its mask is off)
-        blank = {k: np.zeros(shape[1:], np.float32) for k, shape in demofile.expected_shapes(env, 1).items()}
-        while any(demos):
-            batch = [[d.pop(0) if d else None for _ in range(self.SLOTS)] for d in demos]
-            stack = lambda k: jnp.asarray(np.stack([np.stack([np.asarray((e or blank)[k], np.float32) for e in row])
-                                                    for row in batch]))
-            eps = replay.Episodes(obs=stack("obs"), ag=stack("ag"), g=stack("g"), u=stack("u"))
-            mask = jnp.asarray(np.asarray([[e is not None for e in row] for row in batch]))
-            carry = self._answer(carry, eps, stack("ok"), mask)
-        return carry
-
-    def _log(self, q: Query, ep, who: str, secs: float, chunk: int) -> None:
-        from goaljax.rundir import QUERIES
-
-        row = {"seed": q.seed, "chunk": chunk, "raised_in_chunk": q.chunk, "iteration": q.iteration,
-               "env_steps": q.env_steps,
-               "goal": [round(float(x), 5) for x in q.goal], "c": q.c, "threshold": q.threshold,
-               "answered_by": None if ep is None else who, "declined": ep is None,
-               "demo_success": None if ep is None else bool(ep["ok"] > 0.5),
-               "seconds": round(secs, 2), "steps_driven": q.driven if who == "person" else None}
-        with open(os.path.join(self.logdir, QUERIES), "a") as f:
-            f.write(json.dumps(row) + "\n")
-
-
-def jax_host(tree):
-    import jax
-    import numpy as np
-
-    return jax.tree.map(np.asarray, tree)
-
-
-def pick(tree, idx):
-    import jax
-
-    return jax.tree.map(lambda x: x[idx], tree)
-
 
 # ----- the commands ---------------------------------------------------------------------------
 def teach_main(argv) -> int:

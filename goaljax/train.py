@@ -24,6 +24,7 @@ import sys
 import time
 
 from goaljax import rundir
+from goaljax.hostq import finite as _finite, fresh_line  # noqa: F401 - fresh_line: goaljax.teach's too
 from goaljax.algos import build_trainer, needs_demonstrator
 from goaljax.config import Config, ConfigError, grid_members, stop_threshold, update_ratio, validate
 from goaljax.rundir import BEST, CKPT, CONFIG, METRICS, QUERIES
@@ -106,6 +107,13 @@ def resolve(argv=None) -> Config:
             demofile.load(cfg.goal.demos, make(cfg.env.task, cfg.env.physics, model=cfg.env.model))
         except demofile.DemoFileError as e:
             raise ConfigError(str(e))
+    if cfg.goal.expert == "mpc" and needs_demonstrator(cfg.run.algo):
+        if cfg.run.algo != "goal":
+            raise ConfigError(f"--expert mpc answers GoAL's queries between chunks; for --algo {cfg.run.algo} "
+                              "record its demos first (python -m goaljax.mpc --task TASK --goals N --out FILE) "
+                              "and pass --demos FILE")
+        if cfg.run.coordinator is not None:
+            raise ConfigError("--expert mpc plans on the process that writes the logs: drop --coordinator")
     if needs_demonstrator(cfg.run.algo) and (cfg.goal.demos is None or cfg.run.algo == "goal"):
         from goaljax import expert
 
@@ -515,11 +523,6 @@ def fault_text(chunk: int, faults, episodes: int, d: str) -> str:
             f"{os.path.join(d, METRICS)})")
 
 
-def fresh_line() -> str:
-    """What starts a message on its own line after the progress bar (redrawn in place on a tty)."""
-    return "\n" if sys.stderr.isatty() else ""
-
-
 def disk_space_warning(d: str, free: int, size: int, buffer: int, keep: int):
     """One line when ``free`` bytes hold fewer than keep + 1 checkpoints of up to ``size``
     bytes each (the carry's; the replay buffer, ``buffer`` bytes, dominates it); else None."""
@@ -578,16 +581,13 @@ def goal_metrics(m, i) -> dict:
             "queries_chunk": int(np.sum(m["queries"][i])),
             "conf_queried": _ratio(np.sum(m["conf_queried_sum"][i]), np.sum(m["conf_queried_n"][i])),
             "conf_not_queried": _ratio(np.sum(m["conf_other_sum"][i]), np.sum(m["conf_other_n"][i])),
-            "demo_success": _ratio(np.sum(m["demo_success_sum"][i]), np.sum(m["queries"][i])),
+            # answered outside the graph (teach, --expert mpc): after this row, in queries.jsonl
+            "demo_success": (None if "query_physics" in m
+                             else _ratio(np.sum(m["demo_success_sum"][i]), np.sum(m["queries"][i]))),
             "query_threshold": _finite(m["query_threshold"][i][-1]),  # in force at the chunk's last iteration
             "conf_omega": _finite(np.nanmean(m["conf_omega"][i])) if np.any(np.isfinite(m["conf_omega"][i])) else None,
             "quantile_crossing": float(np.mean(m["quantile_crossing"][i]))})
     return out
-
-
-def _finite(x):
-    x = float(x)
-    return round(x, 6) if math.isfinite(x) else None
 
 
 def _write_queries(path, m, seeds, ci, every, per_iter) -> None:
@@ -595,16 +595,25 @@ def _write_queries(path, m, seeds, ci, every, per_iter) -> None:
     the threshold in force (None: none or infinite) and whether the demo succeeded."""
     import numpy as np
 
-    goals, mask = np.asarray(m["query_goals"]), np.asarray(m["query_mask"])  # (S, K, cap, G), (S, K, cap)
-    conf, ok, thr = np.asarray(m["query_c"]), np.asarray(m["query_ok"]), np.asarray(m["query_threshold"])
+    from goaljax.hostq import new_queries
+
+    ok = np.asarray(m["query_ok"])
     with open(path, "a") as f:
-        for i, s in enumerate(seeds):
-            for k, j in zip(*np.nonzero(mask[i])):
-                it = ci * every + int(k) + 1
-                f.write(json.dumps({"seed": s, "chunk": ci + 1, "iteration": it, "env_steps": it * per_iter,
-                                    "goal": [round(float(x), 5) for x in goals[i, k, j]],
-                                    "c": _finite(conf[i, k, j]), "threshold": _finite(thr[i, k]),
-                                    "demo_success": bool(ok[i, k, j] > 0.5)}) + "\n")
+        for (i, k, j), q in new_queries(m, seeds, ci, every, per_iter):
+            f.write(json.dumps({"seed": q["seed"], "chunk": q["chunk"], "iteration": q["iteration"],
+                                "env_steps": q["env_steps"], "goal": [round(float(x), 5) for x in q["goal"]],
+                                "c": q["c"], "threshold": q["threshold"],
+                                "demo_success": bool(ok[i, k, j] > 0.5)}) + "\n")
+
+
+def query_hook(cfg: Config):
+    """The hook that answers GoAL's queries outside the graph, if ``--expert`` names one
+    (mpc: goaljax.mpc's planner), else None."""
+    if cfg.run.algo != "goal" or cfg.goal.expert != "mpc":
+        return None
+    from goaljax.mpc import MPCConfig, QueryPlanner
+
+    return QueryPlanner(MPCConfig(), cfg.run.logdir)
 
 
 def main(argv=None) -> int:
@@ -618,7 +627,7 @@ def main(argv=None) -> int:
         if lock.stale is not None:
             print(f"note: took over the lock of {cfg.run.logdir} from PID {lock.stale}, which ended without "
                   "releasing it", file=sys.stderr)
-        return run(cfg)
+        return run(cfg, query_hook(cfg))
     except KeyboardInterrupt:  # before the loop's own handling is installed (while compiling, restoring)
         last = rundir.latest_checkpoint(cfg.run.logdir)
         print(f"{fresh_line()}interrupted before training began; "

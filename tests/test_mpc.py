@@ -71,7 +71,7 @@ def test_record_resumes_and_refuses_other_settings(tmp_path, block):
     mpc.record(mpc.RecordConfig(goals=1, out=b, seed=5), TINY, say=said.append)
     mpc.record(mpc.RecordConfig(goals=2, out=b, seed=5), TINY, say=said.append)  # continues
     assert any("holds 1 demos" in s for s in said)
-    (xa, ma), (xb, mb) = demofile.load(a, block), demofile.load(b, block)
+    (xa, _), (xb, mb) = demofile.load(a, block), demofile.load(b, block)
     for k in demofile.FIELDS:  # goal i and its samples depend on (seed, i) only
         np.testing.assert_array_equal(xa[k], xb[k])
     assert mb["n"] == 2 and len(mb["seconds"]) == 2 and mb["by"] == "mpc" and mb["planner"]["samples"] == 3
@@ -97,3 +97,49 @@ def test_cli_errors_before_any_planning(capsys):
 def test_wilson():
     lo, hi = mpc.wilson(4, 20)
     assert (round(lo, 2), round(hi, 2)) == (0.08, 0.42)
+
+
+def test_expert_mpc_is_for_goals_queries_on_hand_tasks():
+    from goaljax.config import ConfigError
+    from goaljax.train import resolve
+
+    with pytest.raises(ConfigError, match="python -m goaljax.mpc") as e:
+        resolve(["--task", "hand_block", "--algo", "ddpg_demo", "--expert", "mpc"])
+    assert "\n" not in str(e.value)
+    with pytest.raises(ConfigError, match="hand_block, hand_egg, hand_pen"):
+        resolve(["--task", "fetch_reach", "--algo", "goal", "--expert", "mpc"])
+    assert resolve(["--task", "hand_egg", "--algo", "goal", "--expert", "mpc"]).goal.expert == "mpc"
+
+
+@pytest.mark.timeout(600)
+def test_goal_queries_answered_by_the_planner(tmp_path):
+    """GoAL with --expert mpc: every query that triggers in the graph is planned between
+    chunks from its own initial state and goal, enters Ω, and is a line of queries.jsonl."""
+    import json
+    import os
+
+    from goaljax import train
+
+    d = str(tmp_path / "run")
+    cfg = train.resolve(["--task", "hand_block", "--algo", "goal", "--expert", "mpc", "--num_envs", "2",
+                         "--hidden", "32", "--n_batches", "2", "--buffer_episodes", "20", "--eval_every", "1",
+                         "--eval_episodes", "2", "--imitator_hidden", "32", "--num_dropout_masks", "10",
+                         "--imitator_steps", "2", "--query_budget", "2", "--confidence", "none",
+                         "--total_env_steps", "400", "--logdir", d])
+    assert train.query_hook(cfg) is not None
+    said = []
+    hook = mpc.QueryPlanner(TINY, d, say=said.append)
+    lock = train.open_logdir(cfg)
+    try:
+        assert train.run(cfg, hook) == 0
+    finally:
+        lock.release()
+    rows = [json.loads(x) for x in open(os.path.join(d, "queries.jsonl"))]
+    metrics = [json.loads(x) for x in open(os.path.join(d, "metrics.jsonl"))]
+    assert len(rows) == metrics[-1]["queries_used"] == 2  # every failure is eligible (confidence none)
+    assert all(r["answered_by"] == "mpc" and not r["declined"] and isinstance(r["demo_success"], bool) for r in rows)
+    # chunk 1's demo entered Ω at its end: the imitator trains in chunk 2, not before
+    assert metrics[0]["imitator_loss"] is None and metrics[1]["imitator_loss"] is not None
+    assert all(m["demo_success"] is None for m in metrics)  # answered after the row: queries.jsonl has it
+    assert len(said) == 2 and all("mpc: seed 0, query at iteration" in s for s in said)
+    assert [r["iteration"] for r in rows] == [r["chunk"] for r in rows]  # eval_every 1: answered in its chunk
