@@ -39,6 +39,7 @@ from typing import Optional
 
 import numpy as np
 
+from goaljax.config import _f  # a field with its --help
 from goaljax.hostq import HostAnswers, Query, fresh_line, new_queries
 
 TASKS = ("hand_block", "hand_egg", "hand_pen")
@@ -48,10 +49,6 @@ DROPPED_Z = 0.08  # the object rests at z 0.14-0.18 m on the palm; below 8 cm it
 
 class MPCError(ValueError):
     pass
-
-
-def _f(default, help_):
-    return dataclasses.field(default=default, metadata={"help": help_})
 
 
 @dataclass(frozen=True)
@@ -369,7 +366,7 @@ def record(rc: RecordConfig, cfg: MPCConfig, say=print) -> dict:
     import jax
 
     from goaljax import demofile
-    from goaljax.envs import make
+    from goaljax.envs import MODELS, make
 
     if rc.out is None:
         raise MPCError("--out FILE is required (the demo file to write)")
@@ -377,6 +374,8 @@ def record(rc: RecordConfig, cfg: MPCConfig, say=print) -> dict:
         raise MPCError(f"unknown --task {rc.task!r}; the MPC demonstrator plans {', '.join(TASKS)}")
     if rc.goals < 1:
         raise MPCError(f"--goals must be at least 1, got {rc.goals}")
+    if rc.model not in MODELS:
+        raise MPCError(f"unknown --model {rc.model!r}; valid: {', '.join(MODELS)}")
     env = make(rc.task, "native", model=rc.model, num_threads=1)
     check(cfg, env)
     want = _meta(rc, cfg)
@@ -394,10 +393,10 @@ def record(rc: RecordConfig, cfg: MPCConfig, say=print) -> dict:
         n = arrays["ok"].shape[0]
         eps = [{k: arrays[k][i] for k in demofile.FIELDS} for i in range(n)]
         secs, tries = list(meta.get("seconds", [])), list(meta.get("tries", []))
+        if n >= rc.goals:
+            say(f"mpc: {rc.out} already holds {n} demos (>= --goals {rc.goals}): nothing to do")
+            return meta
         say(f"mpc: {rc.out} holds {n} demos with these settings; continuing to {rc.goals}")
-    if len(eps) >= rc.goals:
-        say(f"mpc: {rc.out} already holds {len(eps)} demos (>= --goals {rc.goals}): nothing to do")
-        return meta
     planner = Planner(env, cfg, rc.seed)
     replay = replayer(env)
     reset = jax.jit(env.reset)

@@ -92,6 +92,8 @@ def test_cli_errors_before_any_planning(capsys):
     assert "hand_block, hand_egg, hand_pen" in capsys.readouterr().err
     assert mpc.main(["--goals", "3"]) == 2
     assert "--out FILE is required" in capsys.readouterr().err
+    assert mpc.main(["--model", "mjx", "--out", "x.npz"]) == 2
+    assert "valid: reference, pruned" in capsys.readouterr().err
 
 
 def test_wilson():
