@@ -63,7 +63,7 @@ def main(argv=None):
     p.add_argument("--switch", type=int, default=0, help="env step before which the position term is scaled")
     p.add_argument("--pos_early", type=float, default=1.0, help="the position term's scale before --switch")
     p.add_argument("--vel", type=float, default=0.0, help="cost per planned step per 0.1 m/s of object speed")
-    p.add_argument("--cost", choices=["quadratic", "linear"], default="quadratic")
+    p.add_argument("--cost", choices=["quadratic", "linear", "max"], default="quadratic")
     p.add_argument("--temperature", type=float, default=0.0,
                    help="MPPI temperature in units of the samples' cost SD (0: take the best sample)")
     p.add_argument("--to_end", action="store_true",

@@ -9,7 +9,7 @@ Cost per planned env step t, on the object's pose against the goal::
 
     min(d_pos / pos_scale + d_rot / rot_scale, cap) + drop · 1[object below 8 cm]
 
-(``cost quadratic``: the terms squared), summed over the plan; success is read at the
+(``cost quadratic``: the terms squared; ``cost max``: the larger term), summed over the plan; success is read at the
 episode's last step only, so with ``to_end`` the plans stop there (the horizon shrinks
 over the last steps) and that step's cost is weighted ``end_weight``. The planning model
 may integrate with a coarser physics timestep (``plan_timestep``: the same 0.04 s env
@@ -43,7 +43,7 @@ from goaljax.config import _f  # a field with its --help
 from goaljax.hostq import HostAnswers, Query, fresh_line, new_queries
 
 TASKS = ("hand_block", "hand_egg", "hand_pen")
-COSTS = ("linear", "quadratic")
+COSTS = ("linear", "quadratic", "max")
 DROPPED_Z = 0.08  # the object rests at z 0.14-0.18 m on the palm; below 8 cm it fell
 
 
@@ -61,7 +61,8 @@ class MPCConfig:
     sigma: float = _f(0.25, "sample std in action space ([-1, 1])")
     pos_scale: float = _f(0.0, "metres per unit of position cost (0: the task's success threshold)")
     rot_scale: float = _f(0.1, "radians per unit of rotation cost")
-    cost: str = _f("linear", "cost shape: linear (d_pos/pos_scale + d_rot/rot_scale) or quadratic (squares)")
+    cost: str = _f("linear", "cost shape: linear (d_pos/pos_scale + d_rot/rot_scale), quadratic (their squares) "
+                             "or max (the larger of the two: below 1 where both thresholds are met)")
     cap: float = _f(1e9, "cap on a step's pose cost")
     drop: float = _f(1e4, "cost per planned step with the object below 8 cm (dropped)")
     terminal: float = _f(3.0, "weight of a plan's last step when it is not the episode's last")
@@ -173,6 +174,8 @@ class Planner:
         d_pos = d_pos * np.where(t < c.switch, c.pos_early, 1.0)
         if c.cost == "linear":  # no quadratic blow-up far from the goal: both terms keep pulling
             j = np.minimum(d_pos / self.pos_scale + d_rot / c.rot_scale, c.cap)
+        elif c.cost == "max":  # success's own shape: neither error may be traded for the other
+            j = np.minimum(np.maximum(d_pos / self.pos_scale, d_rot / c.rot_scale), c.cap)
         else:
             j = np.minimum((d_pos / self.pos_scale) ** 2 + (d_rot / c.rot_scale) ** 2, c.cap)
         j = j + c.drop * (obj_qpos[..., 2] < DROPPED_Z)

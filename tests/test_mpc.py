@@ -31,6 +31,8 @@ def test_cost_linear_and_end_weight_by_hand(block):
     assert c[0] == pytest.approx(0.0 + 30 * (2.0 + 5.0), rel=1e-6)
     assert c[1] == pytest.approx(15.0 + 100.0 + 0.0, rel=1e-6)
     assert p.cost(obj, goal)[0] == pytest.approx(3 * 7.0, rel=1e-6)  # not the episode's end: terminal 3
+    worse = mpc.Planner(block, mpc.MPCConfig(drop=100.0, cost="max"))  # the larger of 2 (cm) and 5 (0.1 rad)
+    assert worse.cost(obj, goal, end=30.0)[0] == pytest.approx(30 * 5.0, rel=1e-6)
 
 
 def test_bad_settings_fail_in_one_line(block):
