@@ -25,6 +25,8 @@ BATCHABLE = {"lambda2": ("goal",), "q_filter_eta": ("goal", "ddpg_demo", "goalga
 GOAL_SPLITS = ("none", "x")
 
 
+MPC_TASKS = ("hand_block", "hand_egg", "hand_pen")  # what goaljax.mpc plans (--expert mpc)
+
 def _f(default, help: str, **kw):
     return field(default=default, metadata={"help": help, **kw})
 
@@ -114,8 +116,10 @@ class RunConfig:
 
 @dataclass(frozen=True)
 class GoalConfig:
-    expert: str = _f("shipped", "demonstrator: shipped (the package's expert for the task), scripted, mpc (the model-predictive "
-                               "planner of goaljax.mpc, hand manipulation tasks, GoAL's queries only), or a PATH")
+    expert: Optional[str] = _f(None, "demonstrator: shipped (the package's expert for the task), scripted, mpc (the "
+                                     "model-predictive planner of goaljax.mpc: hand_block, hand_egg, hand_pen, GoAL's "
+                                     "queries only), or a PATH (default: mpc for GoAL on those three tasks, whose "
+                                     "network experts are weak; shipped otherwise)")
     confidence: str = _f("bayesian", "imitator confidence: bayesian (MC dropout, Eq. 6), quantile (Eqs. 4-5), "
                                      "none (query failed episodes at random)")
     num_dropout_masks: int = _f(500, "dropout masks D for bayesian confidence (paper: 500; grid 100/500/1000)")
@@ -280,6 +284,9 @@ def resolve_defaults(cfg: Config) -> Config:
                             imitator_train_dropout=pick(g.imitator_train_dropout,
                                                         g.dropout if g.confidence == "bayesian" else 0.0),
                             num_demos=pick(g.num_demos, demo_file_count(g.demos) or r["num_demos"]))
+    # the hand manipulation experts succeed 0.002-0.066 (docs/experts.md); the planner ~0.2
+    mpc = cfg.run.algo == "goal" and e.task in MPC_TASKS
+    g = dataclasses.replace(g, expert=pick(g.expert, "mpc" if mpc else "shipped"))
     return dataclasses.replace(cfg, env=e, ddpg=d, goal=g)
 
 

@@ -82,9 +82,13 @@ def shipped_path(task: str) -> str:
 
 
 def options_for(task: str) -> str:
+    from goaljax.config import MPC_TASKS
+
     opts = ["--expert PATH", "--algo her"]
     if task in SCRIPTED_TASKS:
         opts.insert(0, "--expert scripted")
+    if task in MPC_TASKS:
+        opts.insert(0, "--expert mpc (GoAL)")
     return ", ".join(opts)
 
 
@@ -128,7 +132,7 @@ def load(task: str, path: str | None = None, env=None) -> Expert:
 def outside_graph(task: str) -> Callable:
     """``--expert mpc``'s stand-in inside the graph: the planner answers GoAL's queries
     between chunks (goaljax.mpc.QueryPlanner), so a traced call is a bug, said in one line."""
-    from goaljax.mpc import TASKS
+    from goaljax.config import MPC_TASKS as TASKS
 
     if task not in TASKS:
         raise ExpertError(f"{task}: the MPC demonstrator plans {', '.join(TASKS)}; use the shipped expert, "

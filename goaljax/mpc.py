@@ -39,10 +39,10 @@ from typing import Optional
 
 import numpy as np
 
-from goaljax.config import _f  # a field with its --help
+from goaljax.config import MPC_TASKS, _f  # _f: a field with its --help
 from goaljax.hostq import HostAnswers, Query, fresh_line, new_queries
 
-TASKS = ("hand_block", "hand_egg", "hand_pen")
+TASKS = MPC_TASKS
 COSTS = ("linear", "quadratic", "max")
 DROPPED_Z = 0.08  # the object rests at z 0.14-0.18 m on the palm; below 8 cm it fell
 

@@ -208,7 +208,9 @@ def run(cfg: Config, hook=None) -> int:
     outside the graph, ``hook.start(trainer, env, carry, seeds, env_steps_per_iteration)
     -> carry`` once the carry is ready and ``hook.after_chunk(carry, metrics, chunk,
     env_steps) -> carry`` after each chunk's logs (before its checkpoint); ``hook.prog``
-    is the command that resumes the run."""
+    is the command that resumes the run. Without one, ``--expert mpc`` brings its own
+    (``query_hook``)."""
+    hook = hook if hook is not None else query_hook(cfg)
     res = _Open()
     with rundir.quiet_closed_loops():
         try:
@@ -627,7 +629,7 @@ def main(argv=None) -> int:
         if lock.stale is not None:
             print(f"note: took over the lock of {cfg.run.logdir} from PID {lock.stale}, which ended without "
                   "releasing it", file=sys.stderr)
-        return run(cfg, query_hook(cfg))
+        return run(cfg)
     except KeyboardInterrupt:  # before the loop's own handling is installed (while compiling, restoring)
         last = rundir.latest_checkpoint(cfg.run.logdir)
         print(f"{fresh_line()}interrupted before training began; "

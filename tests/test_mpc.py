@@ -113,6 +113,10 @@ def test_expert_mpc_is_for_goals_queries_on_hand_tasks():
     with pytest.raises(ConfigError, match="hand_block, hand_egg, hand_pen"):
         resolve(["--task", "fetch_reach", "--algo", "goal", "--expert", "mpc"])
     assert resolve(["--task", "hand_egg", "--algo", "goal", "--expert", "mpc"]).goal.expert == "mpc"
+    # the default: the planner for GoAL on the hand manipulation tasks, the shipped expert elsewhere
+    assert resolve(["--task", "hand_pen"]).goal.expert == "mpc"
+    assert resolve(["--task", "hand_block", "--algo", "ddpg_demo"]).goal.expert == "shipped"
+    assert resolve(["--task", "hand_reach"]).goal.expert == "shipped"
 
 
 @pytest.mark.timeout(600)

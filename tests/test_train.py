@@ -271,8 +271,8 @@ def assert_one_line_error(args, msg, capsys, tmp_path):
     (["--task", "fetch_slide", "--algo", "goal"],
      "--algo goal needs a demonstrator: no expert shipped for task 'fetch_slide' (shipped: none); "
      "options: --expert scripted, --expert PATH, --algo her"),
-    (["--task", "hand_block"], "--algo goal needs a demonstrator: no expert shipped for task 'hand_block' "
-     "(shipped: none); options: --expert PATH, --algo her"),
+    (["--task", "hand_block", "--expert", "shipped"], "--algo goal needs a demonstrator: no expert shipped for "
+     "task 'hand_block' (shipped: none); options: --expert mpc (GoAL), --expert PATH, --algo her"),
     (["--task", "fetch_slide", "--algo", "ddpg_demo"],
      "--algo ddpg_demo needs a demonstrator: no expert shipped for task 'fetch_slide'"),
     (["--task", "fetch_push", "--algo", "goalgail"],
