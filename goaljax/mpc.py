@@ -360,7 +360,9 @@ def add_flags(p, cls) -> None:
 
 
 def _meta(rc: RecordConfig, cfg: MPCConfig) -> dict:
-    return {"task": rc.task, "by": "mpc", "seed": rc.seed, "model": rc.model, "planner": dataclasses.asdict(cfg)}
+    """What identifies a demo file's demos (the rollout threads do not change a bit of them)."""
+    planner = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "threads"}
+    return {"task": rc.task, "by": "mpc", "seed": rc.seed, "model": rc.model, "planner": planner}
 
 
 def record(rc: RecordConfig, cfg: MPCConfig, say=print) -> dict:
@@ -389,6 +391,8 @@ def record(rc: RecordConfig, cfg: MPCConfig, say=print) -> dict:
         except demofile.DemoFileError as e:
             raise MPCError(f"--out {rc.out} exists and is not this task's demo file ({e}); nothing is overwritten")
         have = {k: meta.get(k) for k in want}
+        if isinstance(have["planner"], dict):
+            have["planner"] = {k: v for k, v in have["planner"].items() if k != "threads"}
         if have != want:
             diff = sorted(k for k in want if have[k] != want[k])
             raise MPCError(f"--out {rc.out} holds demos recorded with other settings ({', '.join(diff)}); "

@@ -615,7 +615,8 @@ def query_hook(cfg: Config):
         return None
     from goaljax.mpc import MPCConfig, QueryPlanner
 
-    return QueryPlanner(MPCConfig(), cfg.run.logdir)
+    # training waits while a query is planned: its rollouts may take the CPUs (the same bits)
+    return QueryPlanner(MPCConfig(threads=max(1, min(os.cpu_count() or 1, 8))), cfg.run.logdir)
 
 
 def main(argv=None) -> int:

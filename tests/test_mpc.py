@@ -71,7 +71,8 @@ def test_record_resumes_and_refuses_other_settings(tmp_path, block):
     said = []
     mpc.record(mpc.RecordConfig(goals=2, out=a, seed=5), TINY, say=said.append)
     mpc.record(mpc.RecordConfig(goals=1, out=b, seed=5), TINY, say=said.append)
-    mpc.record(mpc.RecordConfig(goals=2, out=b, seed=5), TINY, say=said.append)  # continues
+    mpc.record(mpc.RecordConfig(goals=2, out=b, seed=5), dataclasses.replace(TINY, threads=2),
+               say=said.append)  # continues: the threads change no bit of a demo
     assert any("holds 1 demos" in s for s in said)
     (xa, _), (xb, mb) = demofile.load(a, block), demofile.load(b, block)
     for k in demofile.FIELDS:  # goal i and its samples depend on (seed, i) only
