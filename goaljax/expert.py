@@ -406,6 +406,10 @@ def main(argv=None) -> int:
                 s = m["success"]
                 print(f"{t:18s} success {s['rate']:.3f} over {s['episodes']} goals ({s['physics']}/{s['model']}); "
                       f"{m['algo']} {m['trained_env_steps']:,} env steps, seed {m['seed']}")
+            from goaljax.config import MPC_TASKS
+
+            print(f"GoAL on {', '.join(MPC_TASKS)} asks the model-predictive planner instead (--expert mpc; "
+                  "its demo files: python -m goaljax.mpc; docs/experts.md)")
             return 0
         if a.cmd == "eval":
             from goaljax.envs import list_tasks, make
