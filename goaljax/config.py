@@ -27,6 +27,7 @@ GOAL_SPLITS = ("none", "x")
 
 MPC_TASKS = ("hand_block", "hand_egg", "hand_pen")  # what goaljax.mpc plans (--expert mpc)
 
+
 def _f(default, help: str, **kw):
     return field(default=default, metadata={"help": help, **kw})
 

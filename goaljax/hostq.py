@@ -21,12 +21,14 @@ import time
 from dataclasses import dataclass
 from typing import Any, Optional
 
+
 @dataclass
 class Query:
-    """One demonstration asked of the person: where the episode starts and its goal."""
+    """One demonstration asked outside the graph: where the episode starts and its goal
+    (the fields under "while driven" are a person's, on the teaching page)."""
 
     id: int
-    seed: int  # the run's seed (record: the goal's index)
+    seed: int  # the run's seed (teach record: the goal's index)
     chunk: int
     iteration: int
     env_steps: int
@@ -45,6 +47,7 @@ class Query:
 
 
 def jax_host(tree):
+    """A pytree's leaves as numpy arrays."""
     import jax
     import numpy as np
 
@@ -52,6 +55,7 @@ def jax_host(tree):
 
 
 def pick(tree, idx):
+    """Every leaf of a pytree indexed by ``idx``."""
     import jax
 
     return jax.tree.map(lambda x: x[idx], tree)
