@@ -87,6 +87,7 @@ def main() -> None:
     out += ["", "Other folders: `hand_reach_demo_samples/` (the sampled goals the hand_reach demonstrator",
             "was fitted on, docs/experts.md), `hand_mpc_probe/` (the MPC demonstrator probe:",
             "`python -m experiments.hand_mpc_probe`, one JSON line per setting in `results*.jsonl`),",
+            "`hand_mpc_demos/` (the MPC demonstrator's demo files and their logs: `python -m goaljax.mpc`),",
             "`*_breakdown.md` and `hand_reach_reachability.md` (expert analyses, docs/experts.md).", ""]
     open(os.path.join(ROOT, "README.md"), "w").write("\n".join(out))
 
