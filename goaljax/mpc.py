@@ -320,6 +320,9 @@ class QueryPlanner(HostAnswers):
         pend = np.asarray(carry.pending)
         if pend.any():  # raised before the run stopped, never answered: back to the budget
             carry = self._decline(carry, jax.numpy.asarray(pend))
+        c = self.cfg
+        self.say(f"queries: planned by the MPC demonstrator at each chunk's end ({c.samples} samples x {c.horizon} "
+                 f"env steps, {c.cost} cost, {c.threads} threads; tens of seconds a query, training waits)")
         return carry
 
     def after_chunk(self, carry, m, ci, steps):

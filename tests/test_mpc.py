@@ -150,5 +150,6 @@ def test_goal_queries_answered_by_the_planner(tmp_path):
     # chunk 1's demo entered Ω at its end: the imitator trains in chunk 2, not before
     assert metrics[0]["imitator_loss"] is None and metrics[1]["imitator_loss"] is not None
     assert all(m["demo_success"] is None for m in metrics)  # answered after the row: queries.jsonl has it
-    assert len(said) == 2 and all("mpc: seed 0, query at iteration" in s for s in said)
+    assert said[0].startswith("queries: planned by the MPC demonstrator") and "3 samples x 2 env steps" in said[0]
+    assert len(said) == 3 and all("mpc: seed 0, query at iteration" in s for s in said[1:])
     assert [r["iteration"] for r in rows] == [r["chunk"] for r in rows]  # eval_every 1: answered in its chunk
