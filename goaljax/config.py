@@ -285,7 +285,7 @@ def resolve_defaults(cfg: Config) -> Config:
                             imitator_train_dropout=pick(g.imitator_train_dropout,
                                                         g.dropout if g.confidence == "bayesian" else 0.0),
                             num_demos=pick(g.num_demos, demo_file_count(g.demos) or r["num_demos"]))
-    # the hand manipulation experts succeed 0.002-0.066 (docs/experts.md); the planner ~0.2
+    # the hand manipulation experts succeed 0.002-0.066 (docs/experts.md); the planner 0.14-0.26
     mpc = cfg.run.algo == "goal" and e.task in MPC_TASKS
     g = dataclasses.replace(g, expert=pick(g.expert, "mpc" if mpc else "shipped"))
     return dataclasses.replace(cfg, env=e, ddpg=d, goal=g)
