@@ -20,22 +20,29 @@ def field_kind(cls, f) -> type:
     return base[0] if base else t
 
 
+def add_flags(g, cls, section: str | None = None) -> None:
+    """One flag per field of config dataclass ``cls`` on parser or group ``g`` (bools as
+    --x/--no-x); with ``section``, each lands in ``section.field`` of the namespace."""
+    for f in dataclasses.fields(cls):
+        kind = field_kind(cls, f)
+        help_ = f.metadata["help"]
+        if f.metadata.get("recipe"):  # the per-task values, from the one recipe table
+            help_ += f"; recipes: {table(f.name)}"
+        kw = {"default": f.default, "help": help_}
+        if section is not None:
+            kw["dest"] = f"{section}.{f.name}"
+        if kind is bool:
+            g.add_argument(f"--{f.name}", action=argparse.BooleanOptionalAction, **kw)
+        else:
+            g.add_argument(f"--{f.name}", type=kind, metavar=kind.__name__.upper(), **kw)
+
+
 def build_parser(prog: str = "python -m goaljax.train") -> argparse.ArgumentParser:
     # no abbreviations: which flags were given (parse) must be read off argv exactly
     p = argparse.ArgumentParser(prog=prog, formatter_class=argparse.ArgumentDefaultsHelpFormatter, allow_abbrev=False,
                                 description="Train GoAL, DDPG+HER, DDPG, DDPG+Demo, goalGAIL or DQfD on a goaljax task.")
     for section, cls in SECTIONS:
-        g = p.add_argument_group(section)
-        for f in dataclasses.fields(cls):
-            kind = field_kind(cls, f)
-            help_ = f.metadata["help"]
-            if f.metadata.get("recipe"):  # the per-task values, from the one recipe table
-                help_ += f"; recipes: {table(f.name)}"
-            kw = {"default": f.default, "help": help_, "dest": f"{section}.{f.name}"}
-            if kind is bool:
-                g.add_argument(f"--{f.name}", action=argparse.BooleanOptionalAction, **kw)
-            else:
-                g.add_argument(f"--{f.name}", type=kind, metavar=kind.__name__.upper(), **kw)
+        add_flags(p.add_argument_group(section), cls, section)
     return p
 
 

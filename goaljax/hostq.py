@@ -91,11 +91,25 @@ def new_queries(m, seeds, ci: int, every: int, per_iter: int):
 
 
 class HostAnswers:
-    """What a hook shares: answers into the carry, each a line of queries.jsonl. Its
-    subclass sets ``tr`` (the GoalTrainer), ``seeds``, ``logdir`` and the vmapped, jitted
-    ``_answer`` and ``_decline``."""
+    """What a hook shares: its start, answers into the carry, each a line of
+    queries.jsonl. Its subclass sets ``logdir`` and calls ``start`` first from its own."""
 
     SLOTS = 4  # answers applied per compiled call (more are applied in several calls)
+
+    def start(self, tr, env, carry, seeds, per_iter):
+        """The trainer's answer and decline, vmapped and jitted; the queries a stopped run
+        left pending (asked, never answered) go back to the budget."""
+        import jax
+        import numpy as np
+
+        self.tr, self.seeds, self.per_iter = tr, list(seeds), per_iter
+        self.eval_every = tr.cfg.run.eval_every
+        self._answer = jax.jit(jax.vmap(tr.answer))
+        self._decline = jax.jit(jax.vmap(tr.decline))
+        pend = np.asarray(carry.pending)
+        if pend.any():
+            carry = self._decline(carry, jax.numpy.asarray(pend))
+        return carry
 
     def apply(self, carry, answers: list, chunk: int):
         """Each answer into its seed's carry: demos through ``GoalTrainer.answer``, declined

@@ -310,16 +310,10 @@ class QueryPlanner(HostAnswers):
     def start(self, tr, env, carry, seeds, per_iter):
         import jax
 
-        self.tr, self.seeds, self.per_iter = tr, list(seeds), per_iter
-        self.eval_every = tr.cfg.run.eval_every
-        self._answer = jax.jit(jax.vmap(tr.answer))
-        self._decline = jax.jit(jax.vmap(tr.decline))
+        carry = super().start(tr, env, carry, seeds, per_iter)
         self.planner = Planner(env, self.cfg)
         self.replay = replayer(env)
         self.reset_to = jax.jit(env.reset_to)
-        pend = np.asarray(carry.pending)
-        if pend.any():  # raised before the run stopped, never answered: back to the budget
-            carry = self._decline(carry, jax.numpy.asarray(pend))
         c = self.cfg
         self.say(f"queries: planned by the MPC demonstrator at each chunk's end ({c.samples} samples x {c.horizon} "
                  f"env steps, {c.cost} cost, {c.threads} threads; tens of seconds a query, training waits)")
@@ -349,17 +343,6 @@ class RecordConfig:
                                   "existing one with the same settings is continued")
     seed: int = _f(0, "seed of the sampled goals (goal i: fold_in(PRNGKey(seed), i)) and of the planner's samples")
     model: str = _f("reference", "the env's model (the planner plans on it)")
-
-
-def add_flags(p, cls) -> None:
-    for f in dataclasses.fields(cls):
-        kind = type(f.default) if f.default is not None else str
-        if kind is bool:
-            p.add_argument(f"--{f.name}", action=argparse.BooleanOptionalAction, default=f.default,
-                           help=f.metadata["help"])
-        else:
-            p.add_argument(f"--{f.name}", type=kind, default=f.default, help=f.metadata["help"],
-                           metavar=kind.__name__.upper())
 
 
 def _meta(rc: RecordConfig, cfg: MPCConfig) -> dict:
@@ -429,6 +412,8 @@ def record(rc: RecordConfig, cfg: MPCConfig, say=print) -> dict:
 
 
 def main(argv=None) -> int:
+    from goaljax.cli import add_flags
+
     p = argparse.ArgumentParser(prog="python -m goaljax.mpc", allow_abbrev=False,
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter,
                                 description="Record model-predictive demonstrations of a ShadowHand manipulation "

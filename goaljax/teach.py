@@ -86,12 +86,6 @@ class RecordConfig:
     frame_height: int = _f(360, "rendered frame height in pixels (Fetch tasks)")
 
 
-def add_flags(p, cls) -> None:
-    for f in dataclasses.fields(cls):
-        p.add_argument(f"--{f.name}", type=type(f.default), default=f.default, help=f.metadata["help"],
-                       metavar=type(f.default).__name__.upper())
-
-
 # ----- one episode a person drives ---------------------------------------------------------
 class Scene:
     """The env a person drives (one instance, its own backend: never the trainer's
@@ -454,12 +448,8 @@ class Teacher(HostAnswers):
 
     def start(self, tr, env, carry, seeds, per_iter):
         import jax
-        import numpy as np
 
-        self.tr, self.seeds, self.per_iter = tr, list(seeds), per_iter
-        self.eval_every = tr.cfg.run.eval_every
-        self._answer = jax.jit(jax.vmap(tr.answer))
-        self._decline = jax.jit(jax.vmap(tr.decline))
+        carry = super().start(tr, env, carry, seeds, per_iter)
         if self.tc.unanswered == "expert":  # the trainer's demonstrator is the task's expert
             def demo(phys, goal, key):
                 s0 = jax.vmap(env.reset_to)(jax.tree.map(lambda x: x[None], phys), goal[None])
@@ -467,9 +457,6 @@ class Teacher(HostAnswers):
                 return jax.tree.map(lambda x: x[0], eps), ok[0]
 
             self._expert = jax.jit(demo)
-        pend = np.asarray(carry.pending)
-        if pend.any():  # asked before the run stopped, never answered: back to the budget
-            carry = self._decline(carry, jax.numpy.asarray(pend))
         return carry
 
     def after_chunk(self, carry, m, ci, steps):
@@ -509,6 +496,7 @@ def teach_main(argv) -> int:
     import argparse
 
     from goaljax import train
+    from goaljax.cli import add_flags
     from goaljax.config import ConfigError
 
     p = argparse.ArgumentParser(prog="python -m goaljax.teach", allow_abbrev=False,
@@ -570,6 +558,7 @@ def record_main(argv) -> int:
     import numpy as np
 
     from goaljax import demofile
+    from goaljax.cli import add_flags
 
     p = argparse.ArgumentParser(prog="python -m goaljax.teach record", allow_abbrev=False,
                                 description="Record demonstrations toward sampled goals into a demo file "
