@@ -1,0 +1,82 @@
+"""Where a hand demonstrator's demos fail: success by how far the goal is from the start.
+
+HandManipulate goals (Block, Egg: position and full rotation) put the target up to
+4 cm along x, 6 cm along -y and 6 cm above the object's start (the reference's
+``target_position_range``; ``envs/hand.py``). This reads a demo file (``goaljax.demofile``
+format, e.g. one written by ``python -m goaljax.mpc``) and prints, for quartiles of the
+goal's offset from the object's start position (its norm and each axis) and of the
+rotation angle to the goal at the start, how many demos met the goal (with the 95 %
+Wilson interval), how often each threshold was met at the final step, the median final
+errors (from the env's own ``goal_distances``), and the mean signed final position
+error, so that a planner that stops short along an axis shows as an error of the
+opposite sign to that axis's offset.
+
+    python -m experiments.hand_mpc_limits experiments/results/hand_mpc_demos/hand_block.npz --task hand_block
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import jax.numpy as jnp
+import numpy as np
+
+from goaljax.envs import make
+from goaljax.envs.hand import ROTATION_THRESHOLD
+from goaljax.mpc import wilson
+
+
+def breakdown(env, ag: np.ndarray, g: np.ndarray) -> dict:
+    """Per demo: goal offset from the start (m), start and final errors, met flags."""
+    d_pos, d_rot = (np.asarray(x) for x in env.goal_distances(jnp.asarray(ag[:, -1]), jnp.asarray(g)))
+    _, rot0 = (np.asarray(x) for x in env.goal_distances(jnp.asarray(ag[:, 0]), jnp.asarray(g)))
+    pos_met, rot_met = d_pos < env.distance_threshold, d_rot < ROTATION_THRESHOLD
+    return {"offset": g[:, :3] - ag[:, 0, :3], "rot0": rot0, "d_pos": d_pos, "d_rot": d_rot,
+            "err": ag[:, -1, :3] - g[:, :3], "pos_met": pos_met, "rot_met": rot_met, "ok": pos_met & rot_met}
+
+
+def rows(b: dict, name: str, key: np.ndarray, unit: str, scale: float) -> list[str]:
+    """One markdown row per quartile of ``key``."""
+    edges = np.quantile(key, [0, 0.25, 0.5, 0.75, 1])
+    out = []
+    for i, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
+        m = (key >= lo) & ((key < hi) if i < 3 else (key <= hi))
+        k, n = int(b["ok"][m].sum()), int(m.sum())
+        w = wilson(k, n)
+        err = 100 * b["err"][m].mean(0)
+        out.append(f"| {name} | {scale * lo:+.1f} to {scale * hi:+.1f} {unit} | {n} | {k / n:.2f} "
+                   f"({w[0]:.2f}-{w[1]:.2f}) | {b['pos_met'][m].mean():.2f} | {b['rot_met'][m].mean():.2f} | "
+                   f"{100 * np.median(b['d_pos'][m]):.2f} | {np.median(b['d_rot'][m]):.3f} | "
+                   f"{err[0]:+.1f} / {err[1]:+.1f} / {err[2]:+.1f} |")
+    return out
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("file", help="a demo file (.npz) with ag (N, H+1, 7) and g (N, 7)")
+    p.add_argument("--task", required=True, choices=["hand_block", "hand_egg", "hand_pen"])
+    a = p.parse_args(argv)
+    with np.load(a.file, allow_pickle=False) as z:
+        ag, g = np.asarray(z["ag"], np.float64), np.asarray(z["g"], np.float64)
+    env = make(a.task, physics="native", num_threads=1)
+    b = breakdown(env, ag, g)
+    k, n = int(b["ok"].sum()), len(g)
+    w = wilson(k, n)
+    print(f"{a.file}: {n} demos, {k} met ({k / n:.3f}, 95 % {w[0]:.2f}-{w[1]:.2f})\n")
+    print("| goal | quartile | demos | success (95 %) | position met | rotation met | median d_pos (cm) "
+          "| median d_rot (rad) | mean final error x / y / z (cm) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for line in (rows(b, "offset norm", np.linalg.norm(b["offset"], axis=1), "cm", 100)
+                 + rows(b, "offset x", b["offset"][:, 0], "cm", 100)
+                 + rows(b, "offset y", b["offset"][:, 1], "cm", 100)
+                 + rows(b, "offset z", b["offset"][:, 2], "cm", 100)
+                 + rows(b, "rotation at start", b["rot0"], "rad", 1)):
+        print(line)
+    err = 100 * b["err"]
+    print(f"\nall demos: mean final error x / y / z {err[:, 0].mean():+.2f} / {err[:, 1].mean():+.2f} / "
+          f"{err[:, 2].mean():+.2f} cm; correlation of each axis's final error with its offset "
+          + " / ".join(f"{np.corrcoef(err[:, i], b['offset'][:, i])[0, 1]:+.2f}" for i in range(3)))
+
+
+if __name__ == "__main__":
+    main()
