@@ -101,6 +101,70 @@ class RunLock:
         self.release()
 
 
+def lock_holder(d: str):
+    """Whether another process holds ``d``'s run lock: its PID (or -1 if it wrote none),
+    else None. Only looks: takes the lock for an instant without writing to the file, so
+    a dead holder's PID is left for the next run's note."""
+    path = os.path.join(d, LOCK)
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except FileNotFoundError:
+        return None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as e:
+            if e.errno in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
+                pid = _read_pid(fd)
+                return -1 if pid is None else pid
+            raise
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return None
+    finally:
+        os.close(fd)
+
+
+class Claim:
+    """A sweep worker's exclusive, non-blocking ``flock`` on ``path`` while it runs one
+    program: ``take()`` is False if another worker holds it. Like ``RunLock``, the kernel
+    drops it when the holder exits, however it exits."""
+
+    def __init__(self, path: str):
+        self.path = path
+        self._fd = None
+
+    def take(self) -> bool:
+        os.makedirs(os.path.dirname(self.path), exist_ok=True)
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as e:
+            os.close(fd)
+            if e.errno in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
+                return False
+            raise
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        self._fd = fd
+        return True
+
+    def holder(self):
+        """The PID the claim file names (the worker holding it, while it is held)."""
+        try:
+            fd = os.open(self.path, os.O_RDONLY)
+        except FileNotFoundError:
+            return None
+        try:
+            return _read_pid(fd)
+        finally:
+            os.close(fd)
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
 def _read_pid(fd: int):
     try:
         txt = os.pread(fd, 32, 0).decode().strip()
@@ -534,8 +598,9 @@ def _chunk_of(line: str) -> float:
 
 
 def write_atomic(path: str, text: str) -> None:
-    """Write a text file whole or not at all (into ``path.tmp``, then renamed over it)."""
-    tmp = path + ".tmp"
+    """Write a text file whole or not at all (into ``path.tmp-PID``, then renamed over it:
+    two processes writing the same file each rename a whole one)."""
+    tmp = f"{path}.tmp-{os.getpid()}"
     with open(tmp, "w") as f:
         f.write(text)
     os.replace(tmp, path)

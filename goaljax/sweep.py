@@ -53,6 +53,13 @@ the seeds finished so far (``--table_only`` tabulates them without running anyth
 enough to finish in one sitting: a long sweep makes progress that outlives its
 checkpoints (a checkpoint holds the replay buffer, ~100 MB per seed; metrics are kept).
 
+Several workers can share one sweep: run the same command in two shells (or on two
+machines sharing the folder). Each worker takes the programs in the same order and skips
+one another worker holds (an ``flock`` claim in ``OUT/.claims/``, dropped by the kernel
+however its holder ends) or whose folder a ``goaljax.train`` run holds; just before
+running a program it reads its folder again, so a program finished meanwhile is not run
+twice. Each worker writes the table of what was finished when it ends.
+
 A finished run made outside the sweep can stand in for a cell:
 
     [reuse]                            # cell key -> run folder (relative to the working directory)
@@ -89,6 +96,7 @@ METRICS = ("final_success", "steps_to", "convergence")
 COLUMNS = ("success_rate", "success_unseen")  # which evaluation: the training goals', or the held-out half's
 RESERVED = {"task", "algo", "num_seeds", "seed", "total_env_steps", "logdir", "resume"}  # the spec sets these
 DONE = "sweep_done.json"
+CLAIMS = ".claims"  # OUT/.claims/<program>.claim: held by the worker running that program
 STOPPED = (128 + 2, 128 + 15)  # goaljax.train's exit codes after SIGINT, SIGTERM
 
 
@@ -509,31 +517,46 @@ def merge_seeds(spec: Spec, out: str, c: Cell) -> None:
 def plan(spec: Spec, out: str) -> list[Step]:
     """Every program of ``spec`` with what to do, every argv checked as ``goaljax.train``
     would check it (one line, nothing compiled)."""
+    return [plan_one(spec, d, cells, argv, seed, done) for d, cells, argv, seed, done in programs(spec, out)]
+
+
+def plan_one(spec: Spec, d: str, cells: list, argv: list, seed, done: bool) -> Step:
+    """What to do for one program, from what its folder holds now."""
     from goaljax import train
 
-    steps = []
-    for d, cells, argv, seed, done in programs(spec, out):
-        if done:
-            steps.append(Step(cells, d, argv, "done", seed))
-            continue
-        if len(cells) == 1 and cells[0].key in spec.reuse:
-            seeds = [seed] if seed is not None else list(range(spec.seed, spec.seed + spec.seeds))
-            info = reuse_check(spec, cells[0], argv, seeds)
-            steps.append(Step(cells, d, argv, "reuse", seed, info))
-            continue
-        if rundir.latest_checkpoint(d) is not None and os.path.isfile(os.path.join(d, "config.json")):
-            action = "resume"
-        else:  # nothing resumable there: a program cut short before its first checkpoint starts over
-            action = "restart" if os.path.isdir(d) and os.listdir(d) else "run"
-        check = (["--resume", d] + [a for a in argv if a != "--logdir" and a != d]) if action == "resume" else argv
-        try:
-            train.resolve(check)
-        except ConfigError as e:
-            raise SpecError(f"cell {cells[0].key}: {e}")
-        except SystemExit:
-            raise SpecError(f"cell {cells[0].key}: python -m goaljax.train rejected {' '.join(argv)}")
-        steps.append(Step(cells, d, check, action, seed))
-    return steps
+    if done:
+        return Step(cells, d, argv, "done", seed)
+    if len(cells) == 1 and cells[0].key in spec.reuse:
+        seeds = [seed] if seed is not None else list(range(spec.seed, spec.seed + spec.seeds))
+        return Step(cells, d, argv, "reuse", seed, reuse_check(spec, cells[0], argv, seeds))
+    if rundir.latest_checkpoint(d) is not None and os.path.isfile(os.path.join(d, "config.json")):
+        action = "resume"
+    else:  # nothing resumable there: a program cut short before its first checkpoint starts over
+        action = "restart" if os.path.isdir(d) and os.listdir(d) else "run"
+    check = (["--resume", d] + [a for a in argv if a != "--logdir" and a != d]) if action == "resume" else argv
+    try:
+        train.resolve(check)
+    except ConfigError as e:
+        raise SpecError(f"cell {cells[0].key}: {e}")
+    except SystemExit:
+        raise SpecError(f"cell {cells[0].key}: python -m goaljax.train rejected {' '.join(argv)}")
+    return Step(cells, d, check, action, seed)
+
+
+def replan(spec: Spec, out: str, s: Step) -> Step:
+    """``s`` planned again from disk: another worker may have finished or started it since."""
+    argv = spec.argv(s.cells[0], s.d, s.seed) if spec.split_seeds else spec.group_argv(s.cells, s.d)
+    if spec.split_seeds:
+        c = s.cells[0]
+        done = cell_done(out, spec, c) or seed_done(spec, c, s.d, s.seed)
+    else:
+        done = all(cell_done(out, spec, c) for c in s.cells)
+    return plan_one(spec, s.d, s.cells, argv, s.seed, done)
+
+
+def claim_path(out: str, d: str) -> str:
+    """The claim file of the program in folder ``d`` (beside the cells, not inside them)."""
+    return os.path.join(out, CLAIMS, os.path.basename(d) + ".claim")
 
 
 def split_batched(spec: Spec, out: str, step: Step) -> None:
@@ -691,65 +714,101 @@ def main(argv=None) -> int:
         for s in steps:
             print(f"  {s.action:6s} {s.key}: python -m goaljax.train {' '.join(s.argv)}")
         return 0
-    from goaljax import train
-
-    failed, took = [], []  # took: wall seconds of each program trained in this sitting
+    failed, took, elsewhere = [], [], []  # took: wall seconds of each program trained in this sitting
     for i, s in enumerate([] if a.table_only else todo):
         seed = "" if s.seed is None else f" seed {s.seed}"
-        print(f"[{i + 1}/{len(todo)}] {s.key}{seed} ({s.action})", file=sys.stderr, flush=True)
-        if s.action == "restart" or (s.action == "reuse" and os.path.isdir(s.d) and os.listdir(s.d)):
-            k = 1  # kept beside it, not deleted
-            while os.path.exists(f"{s.d}.unfinished-{k}"):
-                k += 1
-            os.replace(s.d, f"{s.d}.unfinished-{k}")
-        t0 = time.perf_counter()
-        code = reuse_copy(spec, s) if s.action == "reuse" else train.main(s.argv)
-        if s.action != "reuse" and code == 0:
-            took.append(time.perf_counter() - t0)
-            left = sum(1 for x in todo[i + 1:] if x.action != "reuse")
-            if left:
-                per = sum(took) / len(took)
-                print(f"sweep: {i + 1} of {len(todo)} programs done; {per / 60:.0f} min per program trained so far, "
-                      f"so ~{left * per / 60:.0f} min for the {left} left at that pace", file=sys.stderr, flush=True)
+        claim = rundir.Claim(claim_path(out, s.d))
+        holder = None
+        if not claim.take():  # another worker of this sweep runs it
+            holder = claim.holder() or -1
+        elif os.path.isdir(s.d) and (holder := rundir.lock_holder(s.d)) is not None:
+            claim.release()  # a goaljax.train run in its folder, started by hand or by an older sweep
+        if holder is not None:
+            print(f"[{i + 1}/{len(todo)}] {s.key}{seed}: skipped, another process is running it "
+                  f"(PID {holder if holder > 0 else 'unknown'})", file=sys.stderr, flush=True)
+            elsewhere.append(s)
+            continue
+        try:
+            code = run_step(spec, out, replan(spec, out, s), i, todo, took)
+        except SpecError as e:
+            print(f"error: {a.spec}: {e}", file=sys.stderr)
+            return 2
+        finally:
+            claim.release()
         if code in STOPPED:  # the run was stopped by a signal (with a checkpoint): so is the sweep
             print(f"sweep stopped at {s.key}; run the same command again to go on", file=sys.stderr)
             return code
         if code != 0:
             failed.append((s, code))
-            continue
-        if len(s.cells) > 1:
-            split_batched(spec, out, s)
-        else:
-            c = s.cells[0]
-            if s.action != "reuse":  # reuse_copy wrote its own
-                rundir.write_json(os.path.join(s.d, DONE), {"argv": spec.argv(c, s.d, s.seed)})
-            if s.seed is not None and all(seed_done(spec, c, seed_dir(out, c, k), k)
-                                          for k in range(spec.seed, spec.seed + spec.seeds)):
-                merge_seeds(spec, out, c)
-    results = {}
-    for c in spec.cells():
-        r = finished_result(spec, out, c)
-        if r is not None:
-            results[c.key] = r
-    os.makedirs(out, exist_ok=True)
-    with open(os.path.join(out, "table.md"), "w") as f:
-        f.write(table(spec, results))
-    with open(os.path.join(out, "results.json"), "w") as f:
-        json.dump({"spec": dataclasses.asdict(spec), "results": results}, f, indent=1, default=str)
-    from goaljax import plot
-
-    for t in spec.tasks:
-        dirs = [cell_dir(out, c) for c in spec.cells()
-                if c.task == t and c.key in results and "partial" not in results[c.key]]
-        if dirs:
-            plot.main(dirs + ["-o", os.path.join(out, f"curves_{t}.png"), "--title", f"{spec.name}: {t}"])
-    print(table(spec, results))
+    write_outputs(spec, out)
+    if elsewhere:
+        print(f"sweep: {len(elsewhere)} program(s) were running in another process; the table has what was "
+              "finished so far (the last worker to end writes it whole)", file=sys.stderr)
     if failed:
         print(f"error: {len(failed)} program(s) failed: " + "; ".join(f"{s.key} (exit {k})" for s, k in failed),
               file=sys.stderr)
         return 1
     return 0
 
+
+def run_step(spec: Spec, out: str, s: Step, i: int, todo: list, took: list) -> int:
+    """Run (or resume, restart, reuse) one program, holding its claim; then its DONE file
+    and, when it completes a cell, the cell's merged rows. Its exit code."""
+    from goaljax import train
+
+    seed = "" if s.seed is None else f" seed {s.seed}"
+    print(f"[{i + 1}/{len(todo)}] {s.key}{seed} ({s.action})", file=sys.stderr, flush=True)
+    if s.action == "done":  # another worker finished it since this one planned
+        return 0
+    if s.action == "restart" or (s.action == "reuse" and os.path.isdir(s.d) and os.listdir(s.d)):
+        k = 1  # kept beside it, not deleted
+        while os.path.exists(f"{s.d}.unfinished-{k}"):
+            k += 1
+        os.replace(s.d, f"{s.d}.unfinished-{k}")
+    t0 = time.perf_counter()
+    code = reuse_copy(spec, s) if s.action == "reuse" else train.main(s.argv)
+    if s.action != "reuse" and code == 0:
+        took.append(time.perf_counter() - t0)
+        left = sum(1 for x in todo[i + 1:] if x.action != "reuse")
+        if left:
+            per = sum(took) / len(took)
+            print(f"sweep: {len(took)} program(s) trained in this sitting, {per / 60:.0f} min each; ~{left * per / 60:.0f} "
+                  f"min for the {left} after it in the list at that pace (less those other workers run)",
+                  file=sys.stderr, flush=True)
+    if code != 0:
+        return code
+    if len(s.cells) > 1:
+        split_batched(spec, out, s)
+    else:
+        c = s.cells[0]
+        if s.action != "reuse":  # reuse_copy wrote its own
+            rundir.write_json(os.path.join(s.d, DONE), {"argv": spec.argv(c, s.d, s.seed)})
+        if s.seed is not None and all(seed_done(spec, c, seed_dir(out, c, k), k)
+                                      for k in range(spec.seed, spec.seed + spec.seeds)):
+            merge_seeds(spec, out, c)
+    return 0
+
+
+def write_outputs(spec: Spec, out: str) -> None:
+    """table.md, results.json and the curves of the cells finished so far (each file
+    replaced whole, so a worker reading them never sees half of one)."""
+    from goaljax import plot
+
+    results = {}
+    for c in spec.cells():
+        r = finished_result(spec, out, c)
+        if r is not None:
+            results[c.key] = r
+    os.makedirs(out, exist_ok=True)
+    rundir.write_atomic(os.path.join(out, "table.md"), table(spec, results))
+    rundir.write_atomic(os.path.join(out, "results.json"),
+                      json.dumps({"spec": dataclasses.asdict(spec), "results": results}, indent=1, default=str))
+    for t in spec.tasks:
+        dirs = [cell_dir(out, c) for c in spec.cells()
+                if c.task == t and c.key in results and "partial" not in results[c.key]]
+        if dirs:
+            plot.main(dirs + ["-o", os.path.join(out, f"curves_{t}.png"), "--title", f"{spec.name}: {t}"])
+    print(table(spec, results))
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -213,7 +213,7 @@ def test_split_seeds_run_one_program_per_seed_and_merge_as_one(tmp_path, capsys)
     out = capsys.readouterr()
     assert "2 of their 2 one-seed programs" in out.err and out.out.count("--num_seeds 1") == 2
     assert sweep.main([spec, "--out", split]) == 0
-    assert "sweep: 1 of 2 programs done;" in capsys.readouterr().err  # the pace, with what is left
+    assert "sweep: 1 program(s) trained in this sitting" in capsys.readouterr().err  # the pace, with what is left
     assert sorted(os.listdir(os.path.join(split, "cells"))) == ["point2d", "point2d__seed=0", "point2d__seed=1"]
     rows = lambda d: [json.loads(ln) for ln in open(os.path.join(d, "cells", "point2d", "metrics.jsonl"))]
     a, b = rows(whole), rows(split)
@@ -356,3 +356,46 @@ def test_every_shipped_spec_plans(tmp_path, monkeypatch):
         assert steps and all(s.action in ("run", "reuse") for s in steps), f
         assert sum(s.action == "reuse" for s in steps) == len(spec.reuse), f
         assert len(steps) == (len(spec.cells()) * spec.seeds if spec.split_seeds else len(spec.groups())), f
+
+
+@pytest.mark.timeout(120)
+def test_workers_skip_a_program_another_process_runs_and_never_rerun_a_finished_one(tmp_path, capsys, monkeypatch):
+    """Two sweep processes on one spec share the work: a program claimed by another worker,
+    or whose folder a goaljax.train run holds, is skipped; one another worker finished
+    after this one planned is not run again."""
+    from goaljax import rundir
+
+    spec_path = write(tmp_path, BASE + "[grid]\nn_batches = [2, 4, 8]\n")
+    out = str(tmp_path / "out")
+    spec = sweep.load_spec(spec_path)
+    steps = sweep.plan(spec, out)
+    d = [s.d for s in steps]
+    ran = []
+
+    def fake_train(argv):
+        ran.append(argv[argv.index("--logdir") + 1])
+        os.makedirs(ran[-1], exist_ok=True)
+        if len(ran) == 1:  # meanwhile another worker finishes the third program
+            os.makedirs(d[2], exist_ok=True)
+            rundir.write_json(os.path.join(d[2], sweep.DONE), {"argv": steps[2].argv})
+        return 0
+
+    monkeypatch.setattr(train, "main", fake_train)
+    monkeypatch.setattr(sweep, "write_outputs", lambda spec, out: None)
+    other = rundir.Claim(sweep.claim_path(out, d[0]))
+    assert other.take()  # another worker of this sweep runs the first program
+    assert sweep.main([spec_path, "--out", out]) == 0
+    err = capsys.readouterr().err
+    assert ran == [d[1]], ran
+    assert f"skipped, another process is running it (PID {os.getpid()})" in err
+    assert os.path.isfile(os.path.join(d[1], sweep.DONE)) and not os.path.isfile(os.path.join(d[0], sweep.DONE))
+    other.release()
+
+    os.makedirs(d[0])
+    with rundir.RunLock(d[0]):  # now a goaljax.train run (an older sweep, or by hand) holds its folder
+        assert rundir.lock_holder(d[0]) == os.getpid()
+        assert sweep.main([spec_path, "--out", out]) == 0
+        assert ran == [d[1]] and "skipped, another process is running it" in capsys.readouterr().err
+    assert rundir.lock_holder(d[0]) is None
+    assert sweep.main([spec_path, "--out", out]) == 0  # free again: only the first program is left
+    assert ran == [d[1], d[0]]
