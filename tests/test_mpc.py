@@ -66,6 +66,31 @@ def test_executed_plan_is_the_envs_own_episode(block):
 
 
 @pytest.mark.timeout(300)
+def test_the_shipped_block_demos_are_what_the_planner_plans(block):
+    """The committed hand_block demo file (400 demos, the library defaults, seed 0) is
+    what the planner still plans: its goal 0, which it met, is met again, starting with the
+    same actions (the first steps; later ones may drift in the last bits on another CPU
+    or MuJoCo build); its recorded meta says the success the docs quote."""
+    import os
+
+    import jax
+
+    path = os.path.join(os.path.dirname(__file__), "..", "experiments", "results", "hand_mpc_demos", "hand_block.npz")
+    arrays, meta = demofile.load(path, block)
+    assert meta["n"] == 400 and int(arrays["ok"].sum()) == 57 and meta["planner"]["samples"] == 32
+    assert arrays["ok"][0] == 1.0
+    cfg = mpc.MPCConfig()
+    assert {k: v for k, v in dataclasses.asdict(cfg).items() if k != "threads"} == \
+        {k: v for k, v in meta["planner"].items() if k != "threads"}  # the defaults recorded it
+    p = mpc.Planner(block, cfg, meta["seed"])
+    s0 = jax.jit(block.reset)(jax.random.fold_in(jax.random.PRNGKey(meta["seed"]), 0))
+    np.testing.assert_array_equal(np.asarray(s0.desired_goal), arrays["g"][0])
+    ep, _, _ = mpc.demo_from(p, mpc.replayer(block), s0, np.random.default_rng([meta["seed"], 0]))
+    np.testing.assert_allclose(ep["u"][:5], arrays["u"][0][:5], atol=1e-6)
+    assert ep["ok"] == 1.0
+
+
+@pytest.mark.timeout(300)
 def test_record_resumes_and_refuses_other_settings(tmp_path, block):
     a, b = str(tmp_path / "a.npz"), str(tmp_path / "b.npz")
     said = []
