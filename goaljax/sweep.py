@@ -69,14 +69,16 @@ It is reused only if its settings equal the ones the cell's command resolves to 
 how long it ran, its seeds, checkpointing and stop rules aside; see ``reuse_check``) and
 each seed the cell needs was evaluated to the cell's env steps; its rows up to there are
 copied into the cell's folder (``reused_from`` in its config and DONE file, the settings
-the run is too old to record listed as ``assumed``), and the table names it. Anything
-else is a one-line error before anything runs.
+the run is too old to record listed as ``assumed``), and the table names it. With
+``split_seeds``, the seeds the run has are reused and the others trained (the table
+names the reused seeds). Anything else is a one-line error before anything runs.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import itertools
 import json
 import math
@@ -376,6 +378,7 @@ def finished_result(spec, out: str, c) -> typing.Optional[dict]:
                      for k in spec.also}
         if c.key in spec.reuse:
             r["reused_from"] = spec.reuse[c.key]
+            r["reused_seeds"] = reused_seeds(spec, c)
         return r
 
     if cell_done(out, spec, c):
@@ -432,8 +435,15 @@ def table(spec: Spec, results: dict) -> str:
     reused = [(c, results[c.key]["reused_from"]) for c in spec.cells() if "reused_from" in results.get(c.key, {})]
     if reused:
         lines += ["", "Reused finished runs (their settings checked equal to the cell's; their rows up to the "
-                  "cell's env steps): " + "; ".join(f"{c.label} from `{run}`" for c, run in reused) + "."]
+                  "cell's env steps): " + "; ".join(f"{c.label}{seeds_of(spec, c, results[c.key])} from `{run}`"
+                                          for c, run in reused) + "."]
     return "\n".join(lines) + "\n"
+
+
+def seeds_of(spec: Spec, c: Cell, r: dict) -> str:
+    """`` (seeds 0, 1)`` where a cell's reused run gave only some of its seeds; else ``""``."""
+    k = r.get("reused_seeds")
+    return "" if k is None or len(k) == spec.seeds else f" (seed{'s' if len(k) > 1 else ''} {', '.join(map(str, k))})"
 
 
 # ----- running ----------------------------------------------------------------------------
@@ -458,12 +468,36 @@ def cell_dir(out: str, c: Cell) -> str:
     return os.path.join(out, "cells", c.folder)
 
 
-def done_as_specified(path: str, spec: Spec, c: Cell, argv: list) -> bool:
-    """``path`` (a DONE file) records ``argv`` and the run the spec reuses for ``c`` (or none)."""
+def done_as_specified(path: str, spec: Spec, c: Cell, argv: list, seed=None) -> bool:
+    """``path`` (a DONE file) records ``argv`` and the run the spec reuses for ``c``'s
+    program (``seed``: split_seeds' one seed; or none)."""
     if not os.path.isfile(path):
         return False
     done = rundir.read_json(path)
-    return done.get("argv") == argv and done.get("reused_from") == spec.reuse.get(c.key)
+    return done.get("argv") == argv and done.get("reused_from") == reused_for(spec, c, seed)
+
+
+@functools.lru_cache(maxsize=None)
+def run_seeds(run: str) -> frozenset:
+    """The seeds a run folder has evaluations of (SpecError if it is not a run folder)."""
+    if not (os.path.isfile(os.path.join(run, "config.json")) and os.path.isfile(os.path.join(run, "metrics.jsonl"))):
+        raise SpecError(f"reuse {run!r}: not a goaljax run folder (needs config.json and metrics.jsonl)")
+    return frozenset(json.loads(ln)["seed"] for ln in rundir.read_lines(os.path.join(run, "metrics.jsonl")))
+
+
+def reused_for(spec: Spec, c: Cell, seed=None):
+    """The run that ``c``'s program (``seed``: split_seeds' one seed; None: the whole
+    cell) takes its rows from, or None. With split_seeds a seed the run lacks is trained."""
+    run = spec.reuse.get(c.key)
+    if run is None or seed is None or not spec.split_seeds:
+        return run
+    return run if seed in run_seeds(run) else None
+
+
+def reused_seeds(spec: Spec, c: Cell) -> list:
+    """The cell's seeds whose rows come from its reused run."""
+    seeds = range(spec.seed, spec.seed + spec.seeds)
+    return [k for k in seeds if reused_for(spec, c, k if spec.split_seeds else None)]
 
 
 def cell_done(out: str, spec: Spec, c: Cell) -> bool:
@@ -476,7 +510,7 @@ def seed_dir(out: str, c: Cell, seed: int) -> str:
 
 
 def seed_done(spec: Spec, c: Cell, d: str, seed: int) -> bool:
-    return done_as_specified(os.path.join(d, DONE), spec, c, spec.argv(c, d, seed))
+    return done_as_specified(os.path.join(d, DONE), spec, c, spec.argv(c, d, seed), seed)
 
 
 def programs(spec: Spec, out: str):
@@ -511,6 +545,7 @@ def merge_seeds(spec: Spec, out: str, c: Cell) -> None:
     done = {"argv": spec.argv(c, d), "seed_runs": runs}
     if c.key in spec.reuse:
         done["reused_from"] = spec.reuse[c.key]
+        done["reused_seeds"] = reused_seeds(spec, c)
     rundir.write_json(os.path.join(d, DONE), done)
 
 
@@ -526,7 +561,7 @@ def plan_one(spec: Spec, d: str, cells: list, argv: list, seed, done: bool) -> S
 
     if done:
         return Step(cells, d, argv, "done", seed)
-    if len(cells) == 1 and cells[0].key in spec.reuse:
+    if len(cells) == 1 and reused_for(spec, cells[0], seed):
         seeds = [seed] if seed is not None else list(range(spec.seed, spec.seed + spec.seeds))
         return Step(cells, d, argv, "reuse", seed, reuse_check(spec, cells[0], argv, seeds))
     if rundir.latest_checkpoint(d) is not None and os.path.isfile(os.path.join(d, "config.json")):

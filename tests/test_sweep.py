@@ -399,3 +399,37 @@ def test_workers_skip_a_program_another_process_runs_and_never_rerun_a_finished_
     assert rundir.lock_holder(d[0]) is None
     assert sweep.main([spec_path, "--out", out]) == 0  # free again: only the first program is left
     assert ran == [d[1], d[0]]
+
+
+@pytest.mark.timeout(120)
+def test_split_seeds_reuse_the_seeds_a_run_has_and_train_the_others(tmp_path, capsys, monkeypatch):
+    """With split_seeds a reused run with seed 0 only gives seed 0's rows; seed 1 is trained;
+    once both are done a rerun does nothing and the table says which seed was reused."""
+    run = finished_run(tmp_path, seeds=(0,))
+    ran = []
+
+    def fake_train(argv):
+        d = argv[argv.index("--logdir") + 1]
+        ran.append(d)
+        os.makedirs(d, exist_ok=True)
+        open(os.path.join(d, "config.json"), "w").write(json.dumps(train.resolve(argv).to_dict()))
+        open(os.path.join(d, "metrics.jsonl"), "w").write(json.dumps({"seed": 1, "env_steps": 800,
+                                                                      "success_rate": 0.5, "chunk": 1}) + "\n")
+        open(os.path.join(d, "queries.jsonl"), "w").write("")
+        return 0
+
+    monkeypatch.setattr(train, "main", fake_train)
+    spec = write(tmp_path, "split_seeds = true\n" + BASE + f'[reuse]\n"point2d: base" = "{run}"\n')
+    out = str(tmp_path / "out")
+    assert sweep.main([spec, "--out", out]) == 0
+    assert ran == [os.path.join(out, "cells", "point2d__seed=1")]
+    assert "reused_from" in json.load(open(os.path.join(out, "cells", "point2d__seed=0", sweep.DONE)))
+    assert "reused_from" not in json.load(open(os.path.join(out, "cells", "point2d__seed=1", sweep.DONE)))
+    done = json.load(open(os.path.join(out, "cells", "point2d", sweep.DONE)))
+    assert done["reused_from"] == run and done["reused_seeds"] == [0]
+    res = json.load(open(os.path.join(out, "results.json")))["results"]["point2d: base"]
+    assert res["per_seed"] == {"0": pytest.approx(0.08), "1": pytest.approx(0.5)}
+    assert f"base (seed 0) from `{run}`" in open(os.path.join(out, "table.md")).read()
+    capsys.readouterr()
+    assert sweep.main([spec, "--out", out]) == 0 and len(ran) == 1
+    assert "1 cells (1 done, 0 to run;" in capsys.readouterr().err
