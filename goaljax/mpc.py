@@ -69,6 +69,9 @@ class MPCConfig:
     to_end: bool = _f(True, "plan no further than the episode's last step, where success is read")
     end_weight: float = _f(30.0, "weight of the episode's last step once a plan reaches it (to_end)")
     plan_timestep: float = _f(0.008, "physics timestep of the planning model (0: the env's own)")
+    exact_last: int = _f(0, "plan the episode's last this many env steps on the env's own model instead of the "
+                            "coarser planning model (its 24-step predictions of the object are off by about the "
+                            "success thresholds; 0: the planning model throughout)")
     temperature: float = _f(0.0, "MPPI: the next plan is the samples' mean weighted by exp(-cost / (T * SD of "
                                  "the costs)) (0: the best sample)")
     switch: int = _f(0, "env step before which the position term is scaled by pos_early")
@@ -94,8 +97,8 @@ def check(cfg: MPCConfig, env) -> None:
     for name in ("sigma", "rot_scale", "cap"):
         if not getattr(cfg, name) > 0:
             raise MPCError(f"--{name} must be positive, got {getattr(cfg, name):g}")
-    if cfg.pos_scale < 0 or cfg.plan_timestep < 0 or cfg.temperature < 0:
-        raise MPCError("--pos_scale, --plan_timestep and --temperature must be >= 0")
+    if cfg.pos_scale < 0 or cfg.plan_timestep < 0 or cfg.temperature < 0 or cfg.exact_last < 0:
+        raise MPCError("--pos_scale, --plan_timestep, --temperature and --exact_last must be >= 0")
     plan_substeps(cfg, env)
 
 
@@ -133,6 +136,7 @@ class Planner:
             self.plan_m = copy.copy(m)
             self.plan_m.opt.timestep = cfg.plan_timestep
         self.datas = [mujoco.MjData(self.plan_m) for _ in range(cfg.threads)]
+        self.exact_datas = [mujoco.MjData(m) for _ in range(cfg.threads)] if cfg.exact_last else None
         self.exec_data = mujoco.MjData(m)
         self.runner = mujoco.rollout.Rollout(nthread=cfg.threads)
         self.obj_q = env._obj_q
@@ -206,11 +210,14 @@ class Planner:
             noise[0] = 0.0
             knots = np.clip(nominal[None] + noise, -1.0, 1.0)
             u = self.expand(knots)  # (S, horizon, nu)
-            ctrl = np.repeat(self.ctrl(u), self.plan_sub, axis=1)
+            exact = t_env >= H - c.exact_last  # the end game on the env's own model
+            pm, sub, datas = (m, self.env.n_substeps, self.exact_datas) if exact else \
+                (self.plan_m, self.plan_sub, self.datas)
+            ctrl = np.repeat(self.ctrl(u), sub, axis=1)
             init = np.broadcast_to(full, (c.samples, self.nfull))
             warm = np.broadcast_to(d.qacc_warmstart, (c.samples, m.nv))
-            state, _ = self.runner.rollout(self.plan_m, self.datas, init, ctrl, initial_warmstart=warm)
-            ends = state[:, self.plan_sub - 1 :: self.plan_sub]  # (S, horizon, nfull)
+            state, _ = self.runner.rollout(pm, datas, init, ctrl, initial_warmstart=warm)
+            ends = state[:, sub - 1 :: sub]  # (S, horizon, nfull)
             obj = ends[..., 1 + self.obj_q : 8 + self.obj_q]
             cost = self.cost(obj, goal, end, ends[..., self.obj_vel : self.obj_vel + 3], t_env)
             if c.temperature > 0:  # MPPI: the cost-weighted mean of the samples becomes the plan
@@ -377,8 +384,9 @@ def record(rc: RecordConfig, cfg: MPCConfig, say=print) -> dict:
         except demofile.DemoFileError as e:
             raise MPCError(f"--out {rc.out} exists and is not this task's demo file ({e}); nothing is overwritten")
         have = {k: meta.get(k) for k in want}
-        if isinstance(have["planner"], dict):
-            have["planner"] = {k: v for k, v in have["planner"].items() if k != "threads"}
+        if isinstance(have["planner"], dict):  # a setting newer than the file: it was recorded at its default
+            have["planner"] = {**{k: v for k, v in have["planner"].items() if k != "threads"},
+                               **{k: getattr(MPCConfig(), k) for k in want["planner"] if k not in have["planner"]}}
         if have != want:
             diff = sorted(k for k in want if have[k] != want[k])
             raise MPCError(f"--out {rc.out} holds demos recorded with other settings ({', '.join(diff)}); "

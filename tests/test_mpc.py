@@ -80,8 +80,9 @@ def test_the_shipped_block_demos_are_what_the_planner_plans(block):
     assert meta["n"] == 400 and int(arrays["ok"].sum()) == 57 and meta["planner"]["samples"] == 32
     assert arrays["ok"][0] == 1.0
     cfg = mpc.MPCConfig()
-    assert {k: v for k, v in dataclasses.asdict(cfg).items() if k != "threads"} == \
-        {k: v for k, v in meta["planner"].items() if k != "threads"}  # the defaults recorded it
+    recorded = {k: v for k, v in meta["planner"].items() if k != "threads"}
+    assert {k: v for k, v in dataclasses.asdict(cfg).items() if k in recorded} == recorded  # the defaults recorded it
+    assert set(dataclasses.asdict(cfg)) - set(recorded) - {"threads"} == {"exact_last"}  # newer, at its default 0
     p = mpc.Planner(block, cfg, meta["seed"])
     s0 = jax.jit(block.reset)(jax.random.fold_in(jax.random.PRNGKey(meta["seed"]), 0))
     np.testing.assert_array_equal(np.asarray(s0.desired_goal), arrays["g"][0])
