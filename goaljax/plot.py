@@ -1,5 +1,7 @@
 """``python -m goaljax.plot D1 [D2 ...] -o curves.png``: eval success vs env steps,
-mean ± SD over the seeds of each run directory, one line per run.
+mean ± SD over the seeds of each run directory, one line per run. ``--column NAME``
+plots another column of ``metrics.jsonl`` instead, e.g. ``eval_pos_met`` (how often a
+hand manipulation episode ends within the position threshold) or ``eval_distance``.
 
 ``--coverage``: instead, a heatmap per run of the goals GoAL queried (``queries.jsonl``,
 first two goal coordinates, all seeds pooled): the paper's Fig. 6 on point2d.
@@ -21,10 +23,10 @@ import sys
 from collections import defaultdict
 
 
-def load(d: str):
-    """[(env_steps, [success of each seed]), ...] sorted by steps."""
+def load(d: str, column: str = "success_rate"):
+    """[(env_steps, [``column`` of each seed]), ...] sorted by steps."""
     by_step = defaultdict(list)
-    for rows in load_records(d).values():
+    for rows in load_records(d, column).values():
         for step, y, _ in rows:
             by_step[step].append(y)
     return sorted(by_step.items())
@@ -40,6 +42,8 @@ def load_records(d: str, column: str = "success_rate"):
     for line in open(path):
         if line.strip():
             r = json.loads(line)
+            if column not in r:
+                raise ValueError(f"{d}: its metrics.jsonl has no {column!r} (columns: {', '.join(sorted(r))})")
             out[r["seed"]][r["env_steps"]] = (r[column], r.get("queries_used"))
     return {k: [(s, *v[s]) for s in sorted(v)] for k, v in sorted(out.items())}
 
@@ -161,6 +165,8 @@ def main(argv=None) -> int:
     p.add_argument("runs", nargs="+", help="run directories (each with metrics.jsonl)")
     p.add_argument("-o", "--out", default="curves.png")
     p.add_argument("--title", default=None)
+    p.add_argument("--column", default="success_rate",
+                   help="the metrics.jsonl column to plot (e.g. eval_pos_met, eval_rot_met, eval_distance)")
     p.add_argument("--coverage", action="store_true", help="heatmap of queried goals (GoAL runs)")
     p.add_argument("--queries", action="store_true", help="queries over training and C of queried vs not (GoAL runs)")
     p.add_argument("--summary", type=float, default=None, metavar="T",
@@ -183,7 +189,7 @@ def main(argv=None) -> int:
             return 2
         return 0
     try:
-        data = {d: load(d) for d in a.runs}
+        data = {d: load(d, a.column) for d in a.runs}
     except (FileNotFoundError, ValueError, KeyError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -202,8 +208,9 @@ def main(argv=None) -> int:
         ax.plot(x, m, label=f"{os.path.basename(os.path.normpath(d))} ({n} seed{'s' * (n > 1)})")
         ax.fill_between(x, m - sd, m + sd, alpha=0.2)
     ax.set_xlabel("env steps per seed")
-    ax.set_ylabel("eval success rate")
-    ax.set_ylim(-0.02, 1.02)
+    ax.set_ylabel("eval success rate" if a.column == "success_rate" else a.column)
+    if a.column in ("success_rate", "success_unseen", "eval_pos_met", "eval_rot_met"):
+        ax.set_ylim(-0.02, 1.02)
     ax.grid(alpha=0.3)
     ax.legend()
     if a.title:

@@ -291,7 +291,7 @@ def _run(cfg: Config, res: _Open, hook=None) -> int:
     from goaljax.expert import policy_meta
     from goaljax.interrupt import StopRequests, exit_code
     from goaljax import sharding
-    from goaljax.trainer import PHYSICS_FAULTS
+    from goaljax.trainer import EVAL_ERRORS, PHYSICS_FAULTS
 
     e, r = cfg.env, cfg.run
     primary = r.process_id == 0  # of a --coordinator run: the one that writes the logs and speaks
@@ -425,6 +425,9 @@ def _run(cfg: Config, res: _Open, hook=None) -> int:
                                "critic_loss": float(m["critic_loss"][i].mean()),
                                "actor_loss": float(m["actor_loss"][i].mean()),
                                PHYSICS_FAULTS: int(faults[i]), **labels[i]}
+                        for k in EVAL_ERRORS:  # where the evaluation's episodes end
+                            if k in m:
+                                row[k] = float(m[k][i])
                         if "eval_success_unseen" in m:  # --goal_split: the held-out half's goals
                             row["success_unseen"] = float(m["eval_success_unseen"][i])
                         if goal_algo:

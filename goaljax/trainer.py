@@ -228,13 +228,18 @@ class Trainer:
         return c, {**collect_metrics(s_T), **losses}
 
     def evaluate(self, c: Carry, key, env=None):
-        _, s_T = self.rollout_states(c, key, self.cfg.run.eval_episodes, lambda o, g, k: self.act(c, o, g), env)
-        return s_T.success.mean()
+        return self.evaluate_states(c, key, env).success.mean()
+
+    def evaluate_states(self, c: Carry, key, env=None):
+        """The final env states of the deterministic evaluation's episodes."""
+        return self.rollout_states(c, key, self.cfg.run.eval_episodes, lambda o, g, k: self.act(c, o, g), env)[1]
 
     def evaluations(self, c: Carry, key) -> dict:
-        """The deterministic evaluation on fresh goals; with a goal split also on the
-        other half's goals (``eval_success_unseen``: no demonstrations were asked there)."""
-        out = {"eval_success": self.evaluate(c, key)}
+        """The deterministic evaluation on fresh goals, with where its episodes end
+        (``goal_errors``); with a goal split also on the other half's goals
+        (``eval_success_unseen``: no demonstrations were asked there)."""
+        s_T = self.evaluate_states(c, key)
+        out = {"eval_success": s_T.success.mean(), **goal_errors(self.env, s_T)}
         if self.unseen_env is not None:
             out["eval_success_unseen"] = self.evaluate(c, jax.random.fold_in(key, 1), self.unseen_env)
         return out
@@ -244,6 +249,26 @@ class Trainer:
         key, k_eval = jax.random.split(c.key)
         m = {**m, **self.evaluations(c, k_eval)}
         return c.replace(key=key), m
+
+
+EVAL_ERRORS = ("eval_distance", "eval_d_pos", "eval_d_rot", "eval_pos_met", "eval_rot_met")
+
+
+def goal_errors(env, s_T) -> dict:
+    """Where episodes end against their goals, means over the episodes: the final goal
+    distance for tasks with one threshold (``eval_distance``); for the hand manipulation
+    tasks, whose success needs both, the position and rotation errors and how often each
+    threshold is met (``eval_d_pos``, ``eval_d_rot``, ``eval_pos_met``, ``eval_rot_met``),
+    which move while success is still 0."""
+    ag, g = s_T.achieved_goal, s_T.desired_goal
+    if hasattr(env, "goal_distances"):
+        from goaljax.envs.hand import ROTATION_THRESHOLD
+
+        d_pos, d_rot = env.goal_distances(ag, g)
+        return {"eval_d_pos": d_pos.mean(), "eval_d_rot": d_rot.mean(),
+                "eval_pos_met": (d_pos < env.distance_threshold).mean(),
+                "eval_rot_met": (d_rot < ROTATION_THRESHOLD).mean()}
+    return {"eval_distance": env.goal_distance(ag, g).mean()}
 
 
 def make_trainer(cfg: Config, env) -> Trainer:

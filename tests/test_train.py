@@ -122,6 +122,9 @@ def test_num_seeds_run_in_one_program(tmp_path, capsys):
     rows = [json.loads(l) for l in open(os.path.join(d, "metrics.jsonl"))]
     assert [r["seed"] for r in rows] == [5, 6, 7]
     assert len({r["critic_loss"] for r in rows}) == 3  # different seeds, different runs
+    for r in rows:  # where the evaluation's episodes ended: point2d's unit box, success below its threshold
+        assert 0.0 <= r["eval_distance"] < 3.0 and "eval_d_pos" not in r
+        assert r["success_rate"] < 1.0 or r["eval_distance"] < 0.05
     cfg = json.load(open(os.path.join(d, "config.json")))
     assert cfg["run"]["num_seeds"] == 3 and cfg["resolved"]["physics"] == "jax"
     import mujoco

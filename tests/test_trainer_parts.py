@@ -162,3 +162,28 @@ def test_lr_decay_bad_values_are_one_line_errors(flag, value):
     cfg, _ = parse(["--task", "point2d", f"--{flag}", value])
     with pytest.raises(ConfigError, match=f"--{flag} must be"):
         validate(cfg)
+
+
+def test_goal_errors_of_evaluation_episodes_by_hand(native_envs):
+    """Where episodes end: one distance for a one-threshold task; for a hand manipulation
+    task the position and rotation errors and how often each threshold is met (NumPy)."""
+    from types import SimpleNamespace
+
+    from goaljax.trainer import goal_errors
+
+    g = np.array([[1.0, 0.5, 0.4], [1.0, 0.5, 0.4]], np.float32)
+    ag = g + np.array([[0.03, 0.0, 0.04], [0.0, 0.0, 0.0]], np.float32)  # 5 cm off, on the goal
+    e = goal_errors(native_envs("fetch_push"), SimpleNamespace(achieved_goal=jnp.asarray(ag), desired_goal=jnp.asarray(g)))
+    assert set(e) == {"eval_distance"} and float(e["eval_distance"]) == pytest.approx(0.025, rel=1e-5)
+    hand = native_envs("hand_block")
+    half = lambda a: [np.cos(a / 2), np.sin(a / 2), 0.0, 0.0]  # a turn of a rad about x
+    g7 = np.array([[1.0, 0.9, 0.2, 1.0, 0.0, 0.0, 0.0]] * 3, np.float32)
+    ag7 = np.array([[1.0, 0.9, 0.2, *half(0.05)],   # both met
+                    [1.02, 0.9, 0.2, *half(0.3)],   # 2 cm, 0.3 rad: neither
+                    [1.0, 0.905, 0.2, *half(0.2)]], np.float32)  # 0.5 cm, 0.2 rad: position only
+    e = goal_errors(hand, SimpleNamespace(achieved_goal=jnp.asarray(ag7), desired_goal=jnp.asarray(g7)))
+    assert set(e) == {"eval_d_pos", "eval_d_rot", "eval_pos_met", "eval_rot_met"}
+    assert float(e["eval_d_pos"]) == pytest.approx(0.025 / 3, rel=1e-4)
+    assert float(e["eval_d_rot"]) == pytest.approx(0.55 / 3, rel=1e-3)
+    assert float(e["eval_pos_met"]) == pytest.approx(2 / 3) and float(e["eval_rot_met"]) == pytest.approx(1 / 3)
+    assert float(hand.is_success(jnp.asarray(ag7), jnp.asarray(g7)).mean()) == pytest.approx(1 / 3)
