@@ -53,8 +53,8 @@ the seeds finished so far (``--table_only`` tabulates them without running anyth
 enough to finish in one sitting: a long sweep makes progress that outlives its
 checkpoints (a checkpoint holds the replay buffer, ~100 MB per seed; metrics are kept).
 
-Several workers can share one sweep: run the same command in two shells (or on two
-machines sharing the folder). Each worker takes the programs in the same order and skips
+Several workers can share one sweep: run the same command in two shells on one host
+(``flock`` across machines depends on the file system). Each worker takes the programs in the same order and skips
 one another worker holds (an ``flock`` claim in ``OUT/.claims/``, dropped by the kernel
 however its holder ends) or whose folder a ``goaljax.train`` run holds; just before
 running a program it reads its folder again, so a program finished meanwhile is not run
