@@ -54,11 +54,12 @@ enough to finish in one sitting: a long sweep makes progress that outlives its
 checkpoints (a checkpoint holds the replay buffer, ~100 MB per seed; metrics are kept).
 
 Several workers can share one sweep: run the same command in two shells on one host
-(``flock`` across machines depends on the file system). Each worker takes the programs in the same order and skips
-one another worker holds (an ``flock`` claim in ``OUT/.claims/``, dropped by the kernel
-however its holder ends) or whose folder a ``goaljax.train`` run holds; just before
-running a program it reads its folder again, so a program finished meanwhile is not run
-twice. Each worker writes the table of what was finished when it ends.
+(``flock`` across machines depends on the file system). Each worker takes the programs
+in the same order and skips one another worker holds (an ``flock`` claim in
+``OUT/.claims/``, dropped by the kernel however its holder ends) or whose folder a
+``goaljax.train`` run holds; just before running a program it reads its folder again,
+so a program finished meanwhile is not run twice. Each worker writes the table of what
+was finished when it ends.
 
 A finished run made outside the sweep can stand in for a cell:
 
