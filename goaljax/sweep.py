@@ -520,13 +520,23 @@ def programs(spec: Spec, out: str):
     if not spec.split_seeds:
         for folder, cells in spec.groups():
             d = os.path.join(out, "cells", folder)
-            yield d, cells, spec.group_argv(cells, d), None, all(cell_done(out, spec, c) for c in cells)
+            argv, done = program_state(spec, out, d, cells, None)
+            yield d, cells, argv, None, done
         return
-    whole = {c: cell_done(out, spec, c) for c in spec.cells()}
     for s in range(spec.seed, spec.seed + spec.seeds):  # seed by seed: every cell has a seed early
         for c in spec.cells():
             d = seed_dir(out, c, s)
-            yield d, [c], spec.argv(c, d, s), s, whole[c] or seed_done(spec, c, d, s)
+            argv, done = program_state(spec, out, d, [c], s)
+            yield d, [c], argv, s, done
+
+
+def program_state(spec: Spec, out: str, d: str, cells: list, seed) -> tuple:
+    """(argv, done) of the program in folder ``d`` (``seed``: split_seeds' one seed), read
+    from disk now."""
+    if seed is None:
+        return spec.group_argv(cells, d), all(cell_done(out, spec, c) for c in cells)
+    c = cells[0]
+    return spec.argv(c, d, seed), cell_done(out, spec, c) or seed_done(spec, c, d, seed)
 
 
 def merge_seeds(spec: Spec, out: str, c: Cell) -> None:
@@ -581,12 +591,7 @@ def plan_one(spec: Spec, d: str, cells: list, argv: list, seed, done: bool) -> S
 
 def replan(spec: Spec, out: str, s: Step) -> Step:
     """``s`` planned again from disk: another worker may have finished or started it since."""
-    argv = spec.argv(s.cells[0], s.d, s.seed) if spec.split_seeds else spec.group_argv(s.cells, s.d)
-    if spec.split_seeds:
-        c = s.cells[0]
-        done = cell_done(out, spec, c) or seed_done(spec, c, s.d, s.seed)
-    else:
-        done = all(cell_done(out, spec, c) for c in s.cells)
+    argv, done = program_state(spec, out, s.d, s.cells, s.seed)
     return plan_one(spec, s.d, s.cells, argv, s.seed, done)
 
 
