@@ -53,6 +53,17 @@ class LogdirLocked(RuntimeError):
     pass
 
 
+def _flock_nb(fd: int) -> bool:
+    """An exclusive flock on ``fd`` if no one else holds one: True if taken, False if held."""
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        return True
+    except OSError as e:
+        if e.errno in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
+            return False
+        raise
+
+
 class RunLock:
     """An exclusive ``flock`` on ``d/run.lock`` for the life of a run or resume.
 
@@ -69,15 +80,16 @@ class RunLock:
     def acquire(self) -> "RunLock":
         fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as e:
+            taken = _flock_nb(fd)
+        except OSError:
+            os.close(fd)
+            raise
+        if not taken:
             holder = _read_pid(fd)
             os.close(fd)
-            if e.errno in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
-                raise LogdirLocked(f"{os.path.dirname(self.path)} is in use by another run "
-                                   f"(PID {holder if holder is not None else 'unknown'}, {self.path}); "
-                                   "wait for it to end or pass another --logdir") from None
-            raise
+            raise LogdirLocked(f"{os.path.dirname(self.path)} is in use by another run "
+                               f"(PID {holder if holder is not None else 'unknown'}, {self.path}); "
+                               "wait for it to end or pass another --logdir")
         old = _read_pid(fd)
         self.stale = old if old is not None and old != os.getpid() else None
         os.ftruncate(fd, 0)
@@ -111,13 +123,9 @@ def lock_holder(d: str):
     except FileNotFoundError:
         return None
     try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as e:
-            if e.errno in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
-                pid = _read_pid(fd)
-                return -1 if pid is None else pid
-            raise
+        if not _flock_nb(fd):
+            pid = _read_pid(fd)
+            return -1 if pid is None else pid
         fcntl.flock(fd, fcntl.LOCK_UN)
         return None
     finally:
@@ -137,12 +145,13 @@ class Claim:
         os.makedirs(os.path.dirname(self.path), exist_ok=True)
         fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as e:
+            taken = _flock_nb(fd)
+        except OSError:
             os.close(fd)
-            if e.errno in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
-                return False
             raise
+        if not taken:
+            os.close(fd)
+            return False
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
         self._fd = fd
