@@ -21,6 +21,7 @@ import argparse
 import jax.numpy as jnp
 import numpy as np
 
+from goaljax import demofile
 from goaljax.envs import make
 from goaljax.envs.hand import ROTATION_THRESHOLD
 from goaljax.mpc import wilson
@@ -56,9 +57,12 @@ def main(argv=None) -> None:
     p.add_argument("file", help="a demo file (.npz) with ag (N, H+1, 7) and g (N, 7)")
     p.add_argument("--task", required=True, choices=["hand_block", "hand_egg", "hand_pen"])
     a = p.parse_args(argv)
-    with np.load(a.file, allow_pickle=False) as z:
-        ag, g = np.asarray(z["ag"], np.float64), np.asarray(z["g"], np.float64)
     env = make(a.task, physics="native", num_threads=1)
+    try:
+        arrays, _ = demofile.load(a.file, env)
+    except demofile.DemoFileError as e:
+        raise SystemExit(f"error: {e}")
+    ag, g = np.asarray(arrays["ag"], np.float64), np.asarray(arrays["g"], np.float64)
     b = breakdown(env, ag, g)
     k, n = int(b["ok"].sum()), len(g)
     w = wilson(k, n)
