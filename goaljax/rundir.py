@@ -64,6 +64,22 @@ def _flock_nb(fd: int) -> bool:
         raise
 
 
+def _open_locked(path: str):
+    """Open (creating) ``path`` and take its flock: (fd, None), or (None, the PID the file
+    names) when another process holds it."""
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        taken = _flock_nb(fd)
+    except OSError:
+        os.close(fd)
+        raise
+    if taken:
+        return fd, None
+    holder = _read_pid(fd)
+    os.close(fd)
+    return None, holder
+
+
 class RunLock:
     """An exclusive ``flock`` on ``d/run.lock`` for the life of a run or resume.
 
@@ -78,15 +94,8 @@ class RunLock:
         self._fd = None
 
     def acquire(self) -> "RunLock":
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            taken = _flock_nb(fd)
-        except OSError:
-            os.close(fd)
-            raise
-        if not taken:
-            holder = _read_pid(fd)
-            os.close(fd)
+        fd, holder = _open_locked(self.path)
+        if fd is None:
             raise LogdirLocked(f"{os.path.dirname(self.path)} is in use by another run "
                                f"(PID {holder if holder is not None else 'unknown'}, {self.path}); "
                                "wait for it to end or pass another --logdir")
@@ -143,14 +152,8 @@ class Claim:
 
     def take(self) -> bool:
         os.makedirs(os.path.dirname(self.path), exist_ok=True)
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            taken = _flock_nb(fd)
-        except OSError:
-            os.close(fd)
-            raise
-        if not taken:
-            os.close(fd)
+        fd, _ = _open_locked(self.path)
+        if fd is None:
             return False
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
