@@ -58,6 +58,9 @@ class MPCConfig:
     samples: int = _f(32, "control sequences rolled out per env step (the nominal plan is one of them)")
     horizon: int = _f(24, "planned env steps")
     knots: int = _f(0, "spline knots over the horizon, linear between them (0: one action per env step)")
+    noise_knots: int = _f(0, "draw each sample's perturbation at this many knots over the planned steps and "
+                             "interpolate linearly between them: smooth perturbations of a per-step plan "
+                             "(0: independent noise at every env step)")
     sigma: float = _f(0.25, "sample std in action space ([-1, 1])")
     pos_scale: float = _f(0.0, "metres per unit of position cost (0: the task's success threshold)")
     rot_scale: float = _f(0.1, "radians per unit of rotation cost")
@@ -90,6 +93,8 @@ def check(cfg: MPCConfig, env) -> None:
             raise MPCError(f"--{name} must be at least 1, got {getattr(cfg, name)}")
     if cfg.knots and not 2 <= cfg.knots <= cfg.horizon:
         raise MPCError(f"--knots must be 0 or 2 to --horizon ({cfg.horizon}), got {cfg.knots}")
+    if cfg.noise_knots and not 2 <= cfg.noise_knots <= cfg.horizon:
+        raise MPCError(f"--noise_knots must be 0 or 2 to --horizon ({cfg.horizon}), got {cfg.noise_knots}")
     if cfg.to_end and cfg.knots:
         raise MPCError("--to_end plans one action per env step: use it with --knots 0 (or --no-to_end)")
     if cfg.cost not in COSTS:
@@ -161,6 +166,19 @@ class Planner:
         w = (t - i0)[None, :, None]
         return knots[:, i0] * (1 - w) + knots[:, i0 + 1] * w
 
+    def noise(self, rng, k):
+        """(samples, k, nu) perturbations of a k-step plan: independent per step, or drawn at
+        ``noise_knots`` knots (fewer when the plan is shorter) and linear between them."""
+        c = self.cfg
+        if not c.noise_knots or k < 2:
+            return rng.normal(0.0, c.sigma, (c.samples, k, self.nu))
+        n = min(c.noise_knots, k)
+        z = rng.normal(0.0, c.sigma, (c.samples, n, self.nu))
+        t = np.linspace(0, n - 1, k)
+        i0 = np.floor(t).astype(int).clip(0, n - 2)
+        w = (t - i0)[None, :, None]
+        return z[:, i0] * (1 - w) + z[:, i0 + 1] * w
+
     def cost(self, obj_qpos, goal, end=None, obj_vel=None, t0=0):
         """obj_qpos (S, T, 7) at each planned env step's end -> (S,) cost; ``end``: the last
         step's weight when it is the episode's last step (``to_end``)."""
@@ -206,7 +224,7 @@ class Planner:
             k = min(K, H - t_env) if c.to_end else K
             end = c.end_weight if c.to_end and t_env + k == H else None
             nominal = nominal[:k]
-            noise = rng.normal(0.0, c.sigma, (c.samples, k, self.nu))
+            noise = self.noise(rng, k)
             noise[0] = 0.0
             knots = np.clip(nominal[None] + noise, -1.0, 1.0)
             u = self.expand(knots)  # (S, horizon, nu)

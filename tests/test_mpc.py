@@ -39,6 +39,7 @@ def test_bad_settings_fail_in_one_line(block):
     for cfg, word in [(dataclasses.replace(TINY, samples=0), "--samples"),
                       (dataclasses.replace(TINY, plan_timestep=0.03), "--plan_timestep"),
                       (dataclasses.replace(TINY, knots=2), "--knots 0"),
+                      (dataclasses.replace(TINY, noise_knots=3), "--noise_knots"),
                       (dataclasses.replace(TINY, cost="cubic"), "--cost")]:
         with pytest.raises(mpc.MPCError, match=word) as e:
             mpc.check(cfg, block)
@@ -47,6 +48,22 @@ def test_bad_settings_fail_in_one_line(block):
 
     with pytest.raises(mpc.MPCError, match="hand_block, hand_egg, hand_pen"):
         mpc.check(TINY, make("fetch_reach", "native"))
+
+
+def test_knotted_noise_is_linear_between_its_knots(block):
+    """noise_knots 3 over a 5-step plan: knots at steps 0, 2, 4 drawn as the rng draws
+    (samples, 3, nu), the steps between them their midpoints; a plan shorter than the
+    knots gets one knot per step; 0 keeps independent per-step noise (the same draws)."""
+    p = mpc.Planner(block, mpc.MPCConfig(samples=4, horizon=5, noise_knots=3))
+    z = np.random.default_rng(7).normal(0.0, 0.25, (4, 3, p.nu))
+    n = p.noise(np.random.default_rng(7), 5)
+    np.testing.assert_allclose(n[:, [0, 2, 4]], z, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(n[:, 1], (z[:, 0] + z[:, 1]) / 2, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(n[:, 3], (z[:, 1] + z[:, 2]) / 2, rtol=0, atol=1e-15)
+    short = p.noise(np.random.default_rng(7), 2)
+    np.testing.assert_array_equal(short, np.random.default_rng(7).normal(0.0, 0.25, (4, 2, p.nu)))
+    plain = mpc.Planner(block, mpc.MPCConfig(samples=4, horizon=5)).noise(np.random.default_rng(7), 5)
+    np.testing.assert_array_equal(plain, np.random.default_rng(7).normal(0.0, 0.25, (4, 5, p.nu)))
 
 
 def test_executed_plan_is_the_envs_own_episode(block):
