@@ -12,6 +12,11 @@ error, so that a planner that stops short along an axis shows as an error of the
 opposite sign to that axis's offset.
 
     python -m experiments.hand_mpc_limits experiments/results/hand_mpc_demos/hand_block.npz --task hand_block
+
+With ``--compare FILE ...`` it instead prints one row per file on the goals the files
+share (the first ``--first`` demos; files recorded with one seed have the same goals):
+which were met, how often each threshold was, the median final errors. That is how a
+planner setting probed on 20 goals is read against the committed file's demos.
 """
 
 from __future__ import annotations
@@ -52,12 +57,42 @@ def rows(b: dict, name: str, key: np.ndarray, unit: str, scale: float) -> list[s
     return out
 
 
+def compare(env, files: list[str], first: int) -> None:
+    """One summary row per demo file on their first ``first`` goals (the same goals in each)."""
+    loaded = []
+    for f in files:
+        try:
+            arrays, _ = demofile.load(f, env)
+        except demofile.DemoFileError as e:
+            raise SystemExit(f"error: {e}")
+        loaded.append((f, np.asarray(arrays["ag"], np.float64), np.asarray(arrays["g"], np.float64)))
+    n = min(len(g) for _, _, g in loaded)
+    n = min(n, first) if first else n
+    g0 = loaded[0][2][:n]
+    for f, _, g in loaded[1:]:
+        if not np.array_equal(g[:n], g0):
+            raise SystemExit(f"error: {f} plans other goals than {files[0]} in its first {n} demos (another seed?)")
+    print(f"the first {n} goals of {len(files)} files\n")
+    print("| file | goals met | which | position met | rotation met | median d_pos (cm) | median d_rot (rad) |")
+    print("|---|---|---|---|---|---|---|")
+    for f, ag, g in loaded:
+        b = breakdown(env, ag[:n], g[:n])
+        which = ", ".join(str(i) for i in np.flatnonzero(b["ok"]))
+        print(f"| {f} | {int(b['ok'].sum())} | {which or '-'} | {int(b['pos_met'].sum())} | {int(b['rot_met'].sum())} "
+              f"| {100 * np.median(b['d_pos']):.2f} | {np.median(b['d_rot']):.3f} |")
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("file", help="a demo file (.npz) with ag (N, H+1, 7) and g (N, 7)")
     p.add_argument("--task", required=True, choices=["hand_block", "hand_egg", "hand_pen"])
+    p.add_argument("--compare", nargs="+", default=None, metavar="FILE",
+                   help="more demo files of the task: one summary row per file on the goals they share")
+    p.add_argument("--first", type=int, default=0, help="with --compare: only the first N goals (0: all they share)")
     a = p.parse_args(argv)
     env = make(a.task, physics="native", num_threads=1)
+    if a.compare:
+        return compare(env, [a.file] + a.compare, a.first)
     try:
         arrays, _ = demofile.load(a.file, env)
     except demofile.DemoFileError as e:

@@ -218,3 +218,41 @@ def test_seed_table_on_a_hand_made_sweep(tmp_path):
     row = table(cells, 2500, [0.5, 0.8]).splitlines()[2]
     assert "0.70 / 0.60 (0.65 ± 0.05)" in row and "— / —" not in row and "3,000 / —" in row
     assert [s for s, _ in seed_runs([str(tmp_path)], partial=True)["a"]] == [0, 1, 2]
+
+
+def test_hand_mpc_limits_compare_on_hand_made_demo_files(tmp_path, native_envs, capsys):
+    """--compare reads two demo files on the goals they share: the goals each met, the
+    thresholds met, and a file toward other goals is a one-line error."""
+    from experiments.hand_mpc_limits import main
+    from goaljax import demofile
+
+    env = native_envs("hand_block")
+    n = 3
+    shapes = demofile.expected_shapes(env, n)
+    g = np.zeros(shapes["g"], np.float32)
+    g[:, :3] = [1.0, 0.87, 0.2]
+    g[:, 3] = 1.0  # identity rotation
+
+    def write(name, final_offsets, goals=g):
+        d = {k: np.zeros(s, np.float32) for k, s in shapes.items()}
+        d["g"] = goals
+        d["ag"][:] = goals[:, None]
+        d["ag"][:, -1, :3] += np.asarray(final_offsets, np.float32)
+        d["ok"] = (np.linalg.norm(final_offsets, axis=1) < 0.01).astype(np.float32)
+        path = str(tmp_path / name)
+        demofile.save(path, d, {"task": "hand_block", "n": n})
+        return path
+
+    a = write("a.npz", [[0, 0, 0], [0.02, 0, 0], [0, 0, 0.005]])  # goals 0 and 2 met
+    b = write("b.npz", [[0, 0.03, 0], [0, 0, 0], [0.05, 0, 0]])  # goal 1 met
+    main([a, "--task", "hand_block", "--compare", b, "--first", "3"])
+    out = capsys.readouterr().out
+    rows = [line for line in out.splitlines() if line.startswith(f"| {tmp_path}")]
+    assert rows[0].split(" | ")[1:5] == ["2", "0, 2", "2", "3"]
+    assert rows[1].split(" | ")[1:5] == ["1", "1", "1", "3"]
+    other = g.copy()
+    other[:, 0] += 0.01
+    c = write("c.npz", [[0, 0, 0]] * 3, other)
+    with pytest.raises(SystemExit, match="other goals") as e:
+        main([a, "--task", "hand_block", "--compare", c])
+    assert "\n" not in str(e.value)
