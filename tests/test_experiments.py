@@ -256,3 +256,41 @@ def test_hand_mpc_limits_compare_on_hand_made_demo_files(tmp_path, native_envs, 
     with pytest.raises(SystemExit, match="other goals") as e:
         main([a, "--task", "hand_block", "--compare", c])
     assert "\n" not in str(e.value)
+
+
+@pytest.mark.timeout(300)
+def test_hand_bc_expert_fits_a_learnable_demo_file_and_saves_a_loadable_expert(tmp_path, native_envs):
+    """Hindsight goals are each demo's last achieved pose; on hand-made demos whose actions
+    are a function of the observation the fit beats the mean action on held-out demos;
+    --out writes an expert that goaljax.expert.load reads back with the measured success."""
+    from experiments.hand_bc_expert import dataset, fit, main
+    from goaljax import demofile, expert
+
+    env = native_envs("hand_block")
+    n = 12
+    shapes = demofile.expected_shapes(env, n)
+    rng = np.random.default_rng(0)
+    d = {k: rng.normal(0, 1, s).astype(np.float32) for k, s in shapes.items()}
+    d["u"] = np.tanh(d["obs"][:, :-1, :20] * 0.7).astype(np.float32)  # learnable from o alone
+    d["ok"] = np.zeros(n, np.float32)
+    o, g, a = dataset(d, "final")
+    H = env.episode_length
+    assert o.shape == (n * H, env.observation_size) and a.shape == (n * H, env.action_size)
+    np.testing.assert_array_equal(g[H:2 * H], np.repeat(d["ag"][1:2, -1], H, axis=0))
+    both = dataset(d, "both")
+    assert len(both[0]) == 2 * n * H
+    np.testing.assert_array_equal(both[1][:H], np.repeat(d["g"][:1], H, axis=0))
+    tr = dataset({k: v[:10] for k, v in d.items()}, "own")
+    va = dataset({k: v[10:] for k, v in d.items()}, "own")
+    mean_loss = float(np.mean(np.sum((va[2] - tr[2].mean(0)) ** 2, -1)))
+    _, losses = fit(env, tr, va, 2000, 256, 1e-3, 0, say=lambda s: None)
+    assert losses["val_loss"] < 0.5 * mean_loss, (losses, mean_loss)
+    path = str(tmp_path / "demos.npz")
+    demofile.save(path, d, {"task": "hand_block", "n": n})
+    out = str(tmp_path / "bc_expert")
+    assert main([path, "--task", "hand_block", "--steps", "1000", "--episodes", "2", "--out", out]) == 0
+    e = expert.load("hand_block", out, env=env)
+    assert e.manifest["algo"] == "bc" and e.manifest["success"]["episodes"] == 2
+    assert e.manifest["demos"]["n"] == n and "mean_action_val_loss" in e.manifest["bc"]
+    u = jax.jit(lambda o, g: e(o, g))(jax.numpy.zeros(env.observation_size), jax.numpy.zeros(env.goal_size))
+    assert u.shape == (env.action_size,) and float(jax.numpy.abs(u).max()) <= 1.0

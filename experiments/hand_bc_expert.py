@@ -1,0 +1,169 @@
+"""A network hand expert behaviour-cloned from a planner's demo file, with hindsight goals.
+
+The model-predictive demonstrator (``goaljax.mpc``) is slow (tens of seconds a demo) and
+answers GoAL's queries from outside the graph. A network fitted to its demos would run
+inside the graph like the other shipped experts. This fits one and measures it:
+
+* data: every (o_t, g, a_t) of the file's demos with g the demo's own goal (``--goals
+  own``), its final achieved pose (``final``: a demo that missed its goal is a
+  demonstration of reaching where it ended, success being read at the last step; the
+  relabeling GoAL's imitator does within its window, Eq. 4, taken to the episode's end),
+  or both;
+* the policy: the shipped experts' shape (``goaljax.expert.Expert``: an MLP 3 x 256, tanh
+  output, inputs normalized by the data's mean and std, clipped at 5), fitted by Adam on
+  the squared action error; a tenth of the demos held out for the validation loss;
+* its success on ``--episodes`` fresh goals (native env, reference model; the
+  deterministic evaluation ``python -m goaljax.expert eval`` runs), beside the planner's
+  success on the file's goals.
+
+With ``--out DIR`` the policy is saved as an expert folder (``goaljax.expert.load(task,
+DIR)``, ``--expert DIR``), its manifest holding this command and the measured success.
+
+    python -m experiments.hand_bc_expert experiments/results/hand_mpc_demos/hand_block.npz --task hand_block
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from goaljax import demofile
+from goaljax.expert import Expert, success_rate
+
+CLIP_OBS, NORM_CLIP, NORM_EPS = 200.0, 5.0, 0.01  # the DDPG defaults the shipped experts use
+
+
+def dataset(arrays: dict, goals: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(obs (M, o), goal (M, g), action (M, a)) of every demo step, per ``goals``."""
+    obs, u, ag, g = (np.asarray(arrays[k], np.float32) for k in ("obs", "u", "ag", "g"))
+    n, H = u.shape[:2]
+    o = obs[:, :H].reshape(n * H, -1)
+    a = u.reshape(n * H, -1)
+    own = np.repeat(g, H, axis=0)
+    final = np.repeat(ag[:, -1], H, axis=0)  # the pose each demo ended in: met at its last step
+    if goals == "own":
+        return o, own, a
+    if goals == "final":
+        return o, final, a
+    return np.concatenate([o, o]), np.concatenate([own, final]), np.concatenate([a, a])
+
+
+def stats(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    x = np.clip(x, -CLIP_OBS, CLIP_OBS).astype(np.float64)
+    return x.mean(0).astype(np.float32), np.sqrt(np.maximum(NORM_EPS**2, x.var(0))).astype(np.float32)
+
+
+def fit(env, train: tuple, val: tuple, steps: int, batch: int, lr: float, seed: int,
+        hidden: int = 256, layers: int = 3, say=print) -> tuple[Expert, dict]:
+    """Adam on ||pi(o, g) - a||²: (the policy as an Expert, {train_loss, val_loss})."""
+    import optax
+
+    from goaljax.nets import Actor
+
+    o, g, a = (jnp.asarray(x) for x in train)
+    om, osd = stats(train[0])
+    gm, gsd = stats(train[1])
+    template = Expert(env.name, None, hidden, layers, env.action_size, CLIP_OBS, NORM_CLIP, {}, "")
+    actor = Actor(hidden, layers, env.action_size)
+    k_init, k_fit = jax.random.split(jax.random.PRNGKey(seed))
+    params = {"actor": actor.init(k_init, jnp.zeros((1, o.shape[1])), jnp.zeros((1, g.shape[1]))),
+              "o_mean": jnp.asarray(om), "o_std": jnp.asarray(osd), "g_mean": jnp.asarray(gm), "g_std": jnp.asarray(gsd)}
+    opt = optax.adam(lr)
+
+    def loss(actor_p, oo, gg, aa):
+        return jnp.mean(jnp.sum((template.apply({**params, "actor": actor_p}, oo, gg) - aa) ** 2, -1))
+
+    @jax.jit
+    def run(actor_p, st, key):  # 1,000 steps per call
+        def one(c, k):
+            p, s = c
+            i = jax.random.randint(k, (batch,), 0, o.shape[0])
+            v, grad = jax.value_and_grad(loss)(p, o[i], g[i], a[i])
+            upd, s = opt.update(grad, s, p)
+            return (optax.apply_updates(p, upd), s), v
+        (actor_p, st), v = jax.lax.scan(one, (actor_p, st), jax.random.split(key, 1000))
+        return actor_p, st, v.mean()
+
+    actor_p, st = params["actor"], opt.init(params["actor"])
+    vo, vg, va = (jnp.asarray(x) for x in val)
+    val_loss = jax.jit(loss)
+    out = {}
+    for i in range(-(-steps // 1000)):
+        actor_p, st, tl = run(actor_p, st, jax.random.fold_in(k_fit, i))
+        out = {"train_loss": float(tl), "val_loss": float(val_loss(actor_p, vo, vg, va))}
+        if (i + 1) % 5 == 0 or i == 0:
+            say(f"bc: {(i + 1) * 1000:,} steps: train {out['train_loss']:.4f}, held-out demos {out['val_loss']:.4f}")
+    return Expert(env.name, {**params, "actor": actor_p}, hidden, layers, env.action_size, CLIP_OBS, NORM_CLIP,
+                  {}, ""), out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("file", help="a demo file (python -m goaljax.mpc)")
+    p.add_argument("--task", required=True, choices=["hand_block", "hand_egg", "hand_pen"])
+    p.add_argument("--goals", default="both", choices=["own", "final", "both"],
+                   help="the goal each demo step is fitted toward (default both)")
+    p.add_argument("--steps", type=int, default=20000, help="Adam steps")
+    p.add_argument("--batch", type=int, default=256)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--episodes", type=int, default=1000, help="fresh goals the policy is measured on")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default=None, help="save the policy as an expert folder here")
+    a = p.parse_args(argv)
+    if a.steps < 1000 or a.batch < 1 or a.lr <= 0 or a.episodes < 1:
+        raise SystemExit("error: --steps must be at least 1000, --batch and --episodes positive, --lr > 0")
+    from goaljax.envs import make
+
+    env = make(a.task, physics="native", model="reference")
+    try:
+        arrays, meta = demofile.load(a.file, env)
+    except demofile.DemoFileError as e:
+        raise SystemExit(f"error: {e}")
+    n = len(arrays["ok"])
+    perm = np.random.default_rng(a.seed).permutation(n)
+    n_val = max(1, n // 10)
+    pick = lambda idx: {k: np.asarray(v)[idx] for k, v in arrays.items()}
+    train, val = dataset(pick(perm[n_val:]), a.goals), dataset(pick(perm[:n_val]), a.goals)
+    u = np.asarray(arrays["u"], np.float64)
+    mean_loss = float(np.mean(np.sum((val[2] - train[2].mean(0)) ** 2, -1)))
+    jitter = float(np.mean(np.sum((u[:, 1:] - u[:, :-1]) ** 2, -1)))
+    print(f"bc: {a.file}: {n} demos ({int(arrays['ok'].sum())} met their goal), {n - n_val} fitted "
+          f"({len(train[0]):,} steps, goals {a.goals}), {n_val} held out; held-out loss of the mean action "
+          f"{mean_loss:.4f}; squared change of the action from one step to the next {jitter:.2f} "
+          f"(two independent draws of the demos' actions: {2 * float(np.sum(u.reshape(-1, u.shape[-1]).var(0))):.2f})",
+          file=sys.stderr)
+    t0 = time.time()
+    pol, losses = fit(env, train, val, a.steps, a.batch, a.lr, a.seed, say=lambda s: print(s, file=sys.stderr))
+    fit_s = time.time() - t0
+    t0 = time.time()
+    rate = success_rate(env, pol, a.episodes, seed=20_000)
+    print(f"bc: success {rate:.4f} on {a.episodes} fresh goals ({time.time() - t0:.0f} s); fit {fit_s:.0f} s; "
+          f"planner's own success on the file's goals {float(arrays['ok'].mean()):.3f}")
+    if a.out:
+        from goaljax.rundir import save
+
+        cmd = "python -m experiments.hand_bc_expert " + " ".join(argv if argv is not None else sys.argv[1:])
+        man = {"task": a.task, "algo": "bc", "trained_env_steps": 0, "seed": a.seed, "checkpoint": "bc",
+               "train_wall_s": round(fit_s, 1), "physics": env.physics, "model": env.model, "command": cmd,
+               "demos": {"file": a.file, "n": n, "met": int(arrays["ok"].sum()), "goals": a.goals,
+                         "planner": meta.get("planner")},
+               "bc": {"steps": a.steps, "batch": a.batch, "lr": a.lr, **losses, "mean_action_val_loss": mean_loss},
+               "obs_size": env.observation_size, "goal_size": env.goal_size, "action_size": env.action_size,
+               "architecture": {"hidden": pol.hidden, "layers": pol.layers, "output": "tanh"},
+               "clip_obs": CLIP_OBS, "norm_clip": NORM_CLIP, "jax": jax.__version__,
+               "success": {"rate": rate, "episodes": a.episodes, "physics": env.physics, "model": env.model,
+                           "goals": "fresh resets from PRNGKey(20000)"},
+               "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+        save(os.path.abspath(a.out), pol.params, man)
+        print(f"bc: saved -> {a.out}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
