@@ -99,7 +99,7 @@ def test_the_shipped_block_demos_are_what_the_planner_plans(block):
     cfg = mpc.MPCConfig()
     recorded = {k: v for k, v in meta["planner"].items() if k != "threads"}
     assert {k: v for k, v in dataclasses.asdict(cfg).items() if k in recorded} == recorded  # the defaults recorded it
-    assert set(dataclasses.asdict(cfg)) - set(recorded) - {"threads"} == {"exact_last"}  # newer, at its default 0
+    assert set(dataclasses.asdict(cfg)) - set(recorded) - {"threads"} == {"exact_last", "noise_knots"}  # newer, at 0
     p = mpc.Planner(block, cfg, meta["seed"])
     s0 = jax.jit(block.reset)(jax.random.fold_in(jax.random.PRNGKey(meta["seed"]), 0))
     np.testing.assert_array_equal(np.asarray(s0.desired_goal), arrays["g"][0])
