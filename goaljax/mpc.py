@@ -118,6 +118,15 @@ def plan_substeps(cfg: MPCConfig, env) -> int:
     return n
 
 
+def between_knots(knots, steps: int):
+    """(S, K, nu) values at K evenly spaced knots -> (S, steps, nu), linear between them."""
+    K = knots.shape[1]
+    t = np.linspace(0, K - 1, steps)
+    i0 = np.floor(t).astype(int).clip(0, K - 2)
+    w = (t - i0)[None, :, None]
+    return knots[:, i0] * (1 - w) + knots[:, i0 + 1] * w
+
+
 def quat_angle(qa, qb):
     """Rotation angle 2·arccos(w of qa·conj(qb)) as the reference computes it (no abs)."""
     w = np.sum(np.asarray(qa) * np.asarray(qb), axis=-1)
@@ -158,13 +167,7 @@ class Planner:
 
     def expand(self, knots):
         """(S, K, nu) knots -> (S, horizon, nu) per-env-step actions (linear between knots)."""
-        c = self.cfg
-        if c.knots == 0:
-            return knots
-        t = np.linspace(0, c.knots - 1, c.horizon)
-        i0 = np.floor(t).astype(int).clip(0, c.knots - 2)
-        w = (t - i0)[None, :, None]
-        return knots[:, i0] * (1 - w) + knots[:, i0 + 1] * w
+        return knots if self.cfg.knots == 0 else between_knots(knots, self.cfg.horizon)
 
     def noise(self, rng, k):
         """(samples, k, nu) perturbations of a k-step plan: independent per step, or drawn at
@@ -172,12 +175,7 @@ class Planner:
         c = self.cfg
         if not c.noise_knots or k < 2:
             return rng.normal(0.0, c.sigma, (c.samples, k, self.nu))
-        n = min(c.noise_knots, k)
-        z = rng.normal(0.0, c.sigma, (c.samples, n, self.nu))
-        t = np.linspace(0, n - 1, k)
-        i0 = np.floor(t).astype(int).clip(0, n - 2)
-        w = (t - i0)[None, :, None]
-        return z[:, i0] * (1 - w) + z[:, i0 + 1] * w
+        return between_knots(rng.normal(0.0, c.sigma, (c.samples, min(c.noise_knots, k), self.nu)), k)
 
     def cost(self, obj_qpos, goal, end=None, obj_vel=None, t0=0):
         """obj_qpos (S, T, 7) at each planned env step's end -> (S,) cost; ``end``: the last
