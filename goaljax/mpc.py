@@ -47,6 +47,12 @@ COSTS = ("linear", "quadratic", "max")
 DROPPED_Z = 0.08  # the object rests at z 0.14-0.18 m on the palm; below 8 cm it fell
 
 
+# Planner settings added after demo files were first recorded, with the value every file
+# recorded before them was planned with (a file's meta lacks them); a later change of
+# their default does not change what those files hold.
+PREDATES = {"exact_last": 0, "noise_knots": 0}
+
+
 class MPCError(ValueError):
     pass
 
@@ -400,9 +406,9 @@ def record(rc: RecordConfig, cfg: MPCConfig, say=print) -> dict:
         except demofile.DemoFileError as e:
             raise MPCError(f"--out {rc.out} exists and is not this task's demo file ({e}); nothing is overwritten")
         have = {k: meta.get(k) for k in want}
-        if isinstance(have["planner"], dict):  # a setting newer than the file: it was recorded at its default
+        if isinstance(have["planner"], dict):  # a setting newer than the file: planned as before it existed
             have["planner"] = {**{k: v for k, v in have["planner"].items() if k != "threads"},
-                               **{k: getattr(MPCConfig(), k) for k in want["planner"] if k not in have["planner"]}}
+                               **{k: PREDATES[k] for k in want["planner"] if k not in have["planner"] and k in PREDATES}}
         if have != want:
             diff = sorted(k for k in want if have[k] != want[k])
             raise MPCError(f"--out {rc.out} holds demos recorded with other settings ({', '.join(diff)}); "

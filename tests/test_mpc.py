@@ -133,6 +133,28 @@ def test_record_resumes_and_refuses_other_settings(tmp_path, block):
     assert open(b, "rb").read() == before  # nothing overwritten
 
 
+def test_a_file_older_than_a_setting_continues_only_at_the_settings_old_value(tmp_path, block, monkeypatch):
+    """A file whose meta predates noise_knots was planned without it: it is continued
+    with --noise_knots 0, also were the default to change, and refused with 4."""
+    import json
+
+    a = str(tmp_path / "a.npz")
+    mpc.record(mpc.RecordConfig(goals=1, out=a, seed=5), TINY)
+    arrays, meta = demofile.load(a, block)
+    del meta["planner"]["noise_knots"]
+    demofile.save(a, arrays, meta)
+    with monkeypatch.context() as m:  # the table, not today's default, says how the file was planned
+        m.setitem(mpc.PREDATES, "noise_knots", 2)
+        with pytest.raises(mpc.MPCError, match="other settings .*planner"):
+            mpc.record(mpc.RecordConfig(goals=2, out=a, seed=5), TINY)
+    with pytest.raises(mpc.MPCError, match="other settings .*planner"):
+        mpc.record(mpc.RecordConfig(goals=2, out=a, seed=5), dataclasses.replace(TINY, noise_knots=2))
+    mpc.record(mpc.RecordConfig(goals=2, out=a, seed=5), TINY)
+    with np.load(a) as z:
+        assert json.loads(str(z["meta"]))["n"] == 2
+    assert set(mpc.PREDATES) <= set(dataclasses.asdict(TINY))
+
+
 def test_cli_errors_before_any_planning(capsys):
     assert mpc.main(["--task", "hand_reach", "--out", "x.npz"]) == 2
     assert "hand_block, hand_egg, hand_pen" in capsys.readouterr().err
