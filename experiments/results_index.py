@@ -88,6 +88,7 @@ def main() -> None:
             "was fitted on, docs/experts.md), `hand_mpc_probe/` (the MPC demonstrator probe:",
             "`python -m experiments.hand_mpc_probe`, one JSON line per setting in `results*.jsonl`),",
             "`hand_mpc_demos/` (the MPC demonstrator's demo files and their logs: `python -m goaljax.mpc`),",
+            "`hand_bc_expert/` (a network cloned from those demos: `python -m experiments.hand_bc_expert`),",
             "`*_breakdown.md` and `hand_reach_reachability.md` (expert analyses, docs/experts.md).", ""]
     open(os.path.join(ROOT, "README.md"), "w").write("\n".join(out))
 
