@@ -9,7 +9,8 @@ rotation angle to the goal at the start, how many demos met the goal (with the 9
 Wilson interval), how often each threshold was met at the final step, the median final
 errors (from the env's own ``goal_distances``), and the mean signed final position
 error, so that a planner that stops short along an axis shows as an error of the
-opposite sign to that axis's offset.
+opposite sign to that axis's offset; then, for the goals highest above the start and
+farthest along -y, how far the object got along that direction at any step.
 
     python -m experiments.hand_mpc_limits experiments/results/hand_mpc_demos/hand_block.npz --task hand_block
 
@@ -54,6 +55,21 @@ def rows(b: dict, name: str, key: np.ndarray, unit: str, scale: float) -> list[s
                    f"({w[0]:.2f}-{w[1]:.2f}) | {b['pos_met'][m].mean():.2f} | {b['rot_met'][m].mean():.2f} | "
                    f"{100 * np.median(b['d_pos'][m]):.2f} | {np.median(b['d_rot'][m]):.3f} | "
                    f"{err[0]:+.1f} / {err[1]:+.1f} / {err[2]:+.1f} |")
+    return out
+
+
+def reach(ag: np.ndarray, g: np.ndarray) -> list[str]:
+    """How far along +z and -y the object got at any step, against the goal's offset, for
+    the quarter of goals highest above the start and the quarter farthest along -y."""
+    out = []
+    for name, axis, sign in (("highest quarter (z)", 2, 1.0), ("farthest quarter (-y)", 1, -1.0)):
+        want = sign * (g[:, axis] - ag[:, 0, axis])  # how far the goal is along the direction
+        got = sign * (ag[:, :, axis] - ag[:, :1, axis])  # (N, H+1) how far the object is
+        m = want >= np.quantile(want, 0.75)
+        most = got[m].max(1)
+        out.append(f"| {name} | {int(m.sum())} | {100 * np.median(want[m]):.1f} | {100 * np.median(most):.1f} "
+                   f"({100 * np.quantile(most, 0.9):.1f}) | {100 * np.median(got[m][:, -1]):.1f} | "
+                   f"{np.mean(most > want[m] - 0.01):.2f} |")
     return out
 
 
@@ -110,6 +126,12 @@ def main(argv=None) -> None:
                  + rows(b, "offset y", b["offset"][:, 1], "cm", 100)
                  + rows(b, "offset z", b["offset"][:, 2], "cm", 100)
                  + rows(b, "rotation at start", b["rot0"], "rad", 1)):
+        print(line)
+    print("\nHow far the object got (cm from its start, along the goal's direction):\n")
+    print("| goals | demos | goal offset, median | furthest reached at any step, median (90th pct) | at the end, "
+          "median | within 1 cm of the goal's offset at some step |")
+    print("|---|---|---|---|---|---|")
+    for line in reach(ag, g):
         print(line)
     err = 100 * b["err"]
     print(f"\nall demos: mean final error x / y / z {err[:, 0].mean():+.2f} / {err[:, 1].mean():+.2f} / "

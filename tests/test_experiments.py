@@ -294,3 +294,21 @@ def test_hand_bc_expert_fits_a_learnable_demo_file_and_saves_a_loadable_expert(t
     assert e.manifest["demos"]["n"] == n and "mean_action_val_loss" in e.manifest["bc"]
     u = jax.jit(lambda o, g: e(o, g))(jax.numpy.zeros(env.observation_size), jax.numpy.zeros(env.goal_size))
     assert u.shape == (env.action_size,) and float(jax.numpy.abs(u).max()) <= 1.0
+
+
+def test_hand_mpc_limits_reach_on_hand_made_trajectories():
+    """The furthest the object got along +z and -y, against the goals in the top quarter
+    of that direction's offset (hand-made: 4 demos, one in each top quarter)."""
+    from experiments.hand_mpc_limits import reach
+
+    H = 5
+    ag = np.zeros((4, H + 1, 7))
+    g = np.zeros((4, 7))
+    g[:, 2] = [0.01, 0.02, 0.03, 0.06]  # demo 3 is the highest goal
+    g[:, 1] = [-0.05, 0.0, 0.0, 0.0]  # demo 0 is the farthest along -y
+    ag[3, 2, 2] = 0.055  # lifted 5.5 cm at step 2, then back down to 2 cm
+    ag[3, 3:, 2] = 0.02
+    ag[0, 1:, 1] = -0.02  # 2 cm along -y, 3 short of the goal
+    z_row, y_row = reach(ag, g)
+    assert z_row.split(" | ")[1:5] == ["1", "6.0", "5.5 (5.5)", "2.0"] and z_row.endswith("| 1.00 |")
+    assert y_row.split(" | ")[1:5] == ["1", "5.0", "2.0 (2.0)", "2.0"] and y_row.endswith("| 0.00 |")
