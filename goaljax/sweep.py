@@ -72,7 +72,13 @@ each seed the cell needs was evaluated to the cell's env steps; its rows up to t
 copied into the cell's folder (``reused_from`` in its config and DONE file, the settings
 the run is too old to record listed as ``assumed``), and the table names it. With
 ``split_seeds``, the seeds the run has are reused and the others trained (the table
-names the reused seeds). Anything else is a one-line error before anything runs.
+names the reused seeds); there the folder may hold ``{seed}``, one run folder per seed
+(another sweep's split seeds, finished or not yet there: a seed whose folder does not
+exist yet is trained):
+
+    "fetch_pick_place: query_budget=20" = "experiments/results/sweeps/paced/cells/...__seed={seed}"
+
+Anything else is a one-line error before anything runs.
 """
 
 from __future__ import annotations
@@ -324,6 +330,13 @@ def load_spec(path: str) -> Spec:
             raise SpecError(f"reuse key {k!r} names no cell (cells: {'; '.join(sorted(keys))})")
         if not isinstance(v, str) or not v:
             raise SpecError(f"reuse.{k!r} must be a run folder (a string), got {v!r}")
+        if "{" in v or "}" in v:
+            try:
+                one = v.format(seed=0)
+            except (KeyError, IndexError, ValueError):
+                raise SpecError(f"reuse.{k!r}: {v!r} may hold {{seed}} and no other braces")
+            if one != v and not spec.split_seeds:
+                raise SpecError(f"reuse.{k!r}: a folder per {{seed}} needs split_seeds = true")
     for _, cells in spec.groups():
         if len(cells) > 1 and any(c.key in spec.reuse for c in cells):
             raise SpecError(f"reuse: {next(c.key for c in cells if c.key in spec.reuse)} runs batched with other "
@@ -451,7 +464,7 @@ def seeds_of(spec: Spec, c: Cell, r: dict) -> str:
 @dataclasses.dataclass
 class Step:
     """One program of the sweep: its cells (several when batched), run dir, argv and action
-    (run | resume | restart | done)."""
+    (run | resume | restart | reuse | wait | done)."""
 
     cells: list
     d: str
@@ -488,17 +501,25 @@ def run_seeds(run: str) -> frozenset:
 
 def reused_for(spec: Spec, c: Cell, seed=None):
     """The run that ``c``'s program (``seed``: split_seeds' one seed; None: the whole
-    cell) takes its rows from, or None. With split_seeds a seed the run lacks is trained."""
+    cell, as the spec names it) takes its rows from, or None. With split_seeds a seed the
+    run lacks is trained, as is one whose ``{seed}`` folder does not exist (yet)."""
     run = spec.reuse.get(c.key)
     if run is None or seed is None or not spec.split_seeds:
         return run
-    return run if seed in run_seeds(run) else None
+    one = run.format(seed=seed)
+    if one != run:
+        if not os.path.isdir(one):
+            return None
+        if rundir.lock_holder(one) is not None:  # still being written: its program waits (plan_one)
+            return one
+    return one if seed in run_seeds(one) else None
 
 
 def reused_seeds(spec: Spec, c: Cell) -> list:
     """The cell's seeds whose rows come from its reused run."""
     seeds = range(spec.seed, spec.seed + spec.seeds)
-    return [k for k in seeds if reused_for(spec, c, k if spec.split_seeds else None)]
+    got = {k: reused_for(spec, c, k if spec.split_seeds else None) for k in seeds}
+    return [k for k, run in got.items() if run and (run == spec.reuse[c.key] or rundir.lock_holder(run) is None)]
 
 
 def cell_done(out: str, spec: Spec, c: Cell) -> bool:
@@ -572,9 +593,12 @@ def plan_one(spec: Spec, d: str, cells: list, argv: list, seed, done: bool) -> S
 
     if done:
         return Step(cells, d, argv, "done", seed)
-    if len(cells) == 1 and reused_for(spec, cells[0], seed):
+    run = reused_for(spec, cells[0], seed) if len(cells) == 1 else None
+    if run:
+        if run != spec.reuse[cells[0].key] and rundir.lock_holder(run) is not None:
+            return Step(cells, d, argv, "wait", seed)  # its {seed} folder's run is still being written
         seeds = [seed] if seed is not None else list(range(spec.seed, spec.seed + spec.seeds))
-        return Step(cells, d, argv, "reuse", seed, reuse_check(spec, cells[0], argv, seeds))
+        return Step(cells, d, argv, "reuse", seed, reuse_check(spec, cells[0], argv, seeds, run))
     if rundir.latest_checkpoint(d) is not None and os.path.isfile(os.path.join(d, "config.json")):
         action = "resume"
     else:  # nothing resumable there: a program cut short before its first checkpoint starts over
@@ -635,8 +659,8 @@ def reuse_ignored() -> dict:
             "env": {"num_threads"}}
 
 
-def reuse_check(spec: Spec, c: Cell, argv: list, seeds: list) -> dict:
-    """Whether the finished run ``spec.reuse[c.key]`` can stand in for cell ``c``'s
+def reuse_check(spec: Spec, c: Cell, argv: list, seeds: list, run: str) -> dict:
+    """Whether the finished run ``run`` (``spec.reuse[c.key]``) can stand in for cell ``c``'s
     ``seeds``: every setting of its config.json must equal the one ``argv`` resolves to
     (a setting it does not record, being older than it, is taken as what such runs ran
     with, ``Config.from_dict``'s legacy value or today's default, and listed as assumed;
@@ -651,7 +675,6 @@ def reuse_check(spec: Spec, c: Cell, argv: list, seeds: list) -> dict:
     from goaljax.config import Config, validate
     from goaljax.envs import resolve_physics, task as task_of
 
-    run = spec.reuse[c.key]
     where = f"reuse {run!r} for {c.key}"
     if not (os.path.isfile(os.path.join(run, "config.json")) and os.path.isfile(os.path.join(run, "metrics.jsonl"))):
         raise SpecError(f"{where}: not a goaljax run folder (needs config.json and metrics.jsonl)")
@@ -770,7 +793,13 @@ def main(argv=None) -> int:
             elsewhere.append(s)
             continue
         try:
-            code = run_step(spec, out, replan(spec, out, s), i, todo, took)
+            s = replan(spec, out, s)
+            if s.action == "wait":
+                print(f"[{i + 1}/{len(todo)}] {s.key}{seed}: waiting, the run it reuses "
+                      f"({reused_for(spec, s.cells[0], s.seed)}) is still being written", file=sys.stderr, flush=True)
+                elsewhere.append(s)
+                continue
+            code = run_step(spec, out, s, i, todo, took)
         except SpecError as e:
             print(f"error: {a.spec}: {e}", file=sys.stderr)
             return 2
@@ -783,7 +812,8 @@ def main(argv=None) -> int:
             failed.append((s, code))
     write_outputs(spec, out)
     if elsewhere:
-        print(f"sweep: {len(elsewhere)} program(s) were running in another process; the table has what was "
+        print(f"sweep: {len(elsewhere)} program(s) were running in another process or waiting for a run one "
+              "writes; the table has what was "
               "finished so far (the last worker to end writes it whole)", file=sys.stderr)
     if failed:
         print(f"error: {len(failed)} program(s) failed: " + "; ".join(f"{s.key} (exit {k})" for s, k in failed),

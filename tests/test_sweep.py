@@ -330,6 +330,61 @@ def test_reuse_fills_split_seed_programs(tmp_path, monkeypatch):
 
 
 @pytest.mark.timeout(120)
+def test_reuse_a_folder_per_seed_waits_for_one_being_written(tmp_path, capsys, monkeypatch):
+    """A reuse path with {seed} names one run folder per seed (another sweep's split
+    seeds): a seed whose folder exists is reused, one whose folder a goaljax.train run is
+    still writing waits (not trained, not failed), one with no folder is trained; {seed}
+    without split_seeds, or other braces, is a one-line error."""
+    import shutil
+
+    from goaljax import rundir
+
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    finished_run(runs, "s0", seeds=(0,))
+    ran = []
+
+    def fake_train(argv):
+        d = argv[argv.index("--logdir") + 1]
+        ran.append(d)
+        os.makedirs(d, exist_ok=True)
+        open(os.path.join(d, "config.json"), "w").write(json.dumps(train.resolve(argv).to_dict()))
+        k = int(argv[argv.index("--seed") + 1])
+        open(os.path.join(d, "metrics.jsonl"), "w").write(json.dumps({"seed": k, "env_steps": 800,
+                                                                      "success_rate": 0.5, "chunk": 1}) + "\n")
+        open(os.path.join(d, "queries.jsonl"), "w").write("")
+        return 0
+
+    monkeypatch.setattr(train, "main", fake_train)
+    tmpl = str(runs / "s{seed}")
+    spec = write(tmp_path, "split_seeds = true\n" + BASE.replace("seeds = 2", "seeds = 3")
+                 + f'[reuse]\n"point2d: base" = "{tmpl}"\n')
+    assert "seeds = 3" in open(spec).read()
+    out = str(tmp_path / "out")
+    os.makedirs(runs / "s1")
+    with rundir.RunLock(str(runs / "s1")):  # seed 1's run is still being written elsewhere
+        assert [s.action for s in sweep.plan(sweep.load_spec(spec), out)] == ["reuse", "wait", "run"]
+        assert sweep.main([spec, "--out", out]) == 0
+    err = capsys.readouterr().err
+    assert f"waiting, the run it reuses ({runs / 's1'}) is still being written" in err
+    assert ran == [os.path.join(out, "cells", "point2d__seed=2")]  # seed 0 reused, seed 1 waited
+    assert not os.path.isdir(os.path.join(out, "cells", "point2d__seed=1"))
+    shutil.rmtree(runs / "s1")
+    finished_run(runs, "s1", seeds=(1,))  # now finished there: reused, and the cell merges
+    assert sweep.main([spec, "--out", out]) == 0 and len(ran) == 1
+    done = json.load(open(os.path.join(out, "cells", "point2d", sweep.DONE)))
+    assert done["reused_from"] == tmpl and done["reused_seeds"] == [0, 1]
+    d1 = json.load(open(os.path.join(out, "cells", "point2d__seed=1", sweep.DONE)))
+    assert d1["reused_from"] == str(runs / "s1")
+    capsys.readouterr()
+    for text, msg in [(BASE + f'[reuse]\n"point2d: base" = "{tmpl}"\n', "needs split_seeds = true"),
+                      ("split_seeds = true\n" + BASE + '[reuse]\n"point2d: base" = "r{k}"\n', "no other braces")]:
+        assert sweep.main([write(tmp_path, text, "bad.toml"), "--dry_run"]) == 2
+        err = capsys.readouterr().err
+        assert msg in err and len(err.strip().splitlines()) == 1, err
+
+
+@pytest.mark.timeout(120)
 def test_a_run_stopped_by_a_signal_stops_the_sweep(tmp_path, capsys, monkeypatch):
     """SIGTERM stops the run at a chunk with a checkpoint (exit 143): the sweep stops there
     too instead of starting the next cell."""
@@ -353,8 +408,10 @@ def test_every_shipped_spec_plans(tmp_path, monkeypatch):
     for f in specs:
         spec = sweep.load_spec(os.path.join(root, f))
         steps = sweep.plan(spec, str(tmp_path / f))
-        assert steps and all(s.action in ("run", "reuse") for s in steps), f
-        assert sum(s.action == "reuse" for s in steps) == len(spec.reuse), f
+        assert steps and all(s.action in ("run", "reuse", "wait") for s in steps), f
+        for key, run in spec.reuse.items():  # a committed run is reused; a {seed} folder may not exist yet
+            using = [s.action for s in steps if s.cells[0].key == key]
+            assert "reuse" in using or "{seed}" in run, (f, key)
         assert len(steps) == (len(spec.cells()) * spec.seeds if spec.split_seeds else len(spec.groups())), f
 
 
