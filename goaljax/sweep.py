@@ -73,8 +73,8 @@ copied into the cell's folder (``reused_from`` in its config and DONE file, the 
 the run is too old to record listed as ``assumed``), and the table names it. With
 ``split_seeds``, the seeds the run has are reused and the others trained (the table
 names the reused seeds); there the folder may hold ``{seed}``, one run folder per seed
-(another sweep's split seeds, finished or not yet there: a seed whose folder does not
-exist yet is trained):
+(another sweep's split seeds: a seed whose folder a run is still writing waits, one
+whose folder does not exist yet is trained):
 
     "fetch_pick_place: query_budget=20" = "experiments/results/sweeps/paced/cells/...__seed={seed}"
 
