@@ -109,7 +109,7 @@ def main(argv=None) -> int:
     p.add_argument("--task", required=True, choices=["hand_block", "hand_egg", "hand_pen"])
     p.add_argument("--goals", default="both", choices=["own", "final", "both"],
                    help="the goal each demo step is fitted toward (default both)")
-    p.add_argument("--steps", type=int, default=20000, help="Adam steps")
+    p.add_argument("--steps", type=int, default=20000, help="Adam steps (rounded up to a multiple of 1000)")
     p.add_argument("--batch", type=int, default=256)
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--episodes", type=int, default=1000, help="fresh goals the policy is measured on")
