@@ -264,6 +264,23 @@ def finished_run(tmp_path, name="old", steps=(800, 1600), seeds=(0, 1), **change
     return str(d)
 
 
+def one_seed_trainer(ran: list):
+    """A stand-in for goaljax.train.main on a one-seed program: its folder gets the config
+    and one evaluation (success 0.5 at 800 env steps) of the seed it was given; ``ran``
+    collects the folders."""
+    def fake_train(argv):
+        d = argv[argv.index("--logdir") + 1]
+        ran.append(d)
+        os.makedirs(d, exist_ok=True)
+        open(os.path.join(d, "config.json"), "w").write(json.dumps(train.resolve(argv).to_dict()))
+        k = int(argv[argv.index("--seed") + 1])
+        open(os.path.join(d, "metrics.jsonl"), "w").write(json.dumps({"seed": k, "env_steps": 800,
+                                                                      "success_rate": 0.5, "chunk": 1}) + "\n")
+        open(os.path.join(d, "queries.jsonl"), "w").write("")
+        return 0
+    return fake_train
+
+
 @pytest.mark.timeout(120)
 def test_a_finished_run_is_reused_when_its_settings_match(tmp_path, capsys, monkeypatch):
     """[reuse]: a run whose recorded settings equal the cell's stands in for it (its rows
@@ -343,19 +360,7 @@ def test_reuse_a_folder_per_seed_waits_for_one_being_written(tmp_path, capsys, m
     runs.mkdir()
     finished_run(runs, "s0", seeds=(0,))
     ran = []
-
-    def fake_train(argv):
-        d = argv[argv.index("--logdir") + 1]
-        ran.append(d)
-        os.makedirs(d, exist_ok=True)
-        open(os.path.join(d, "config.json"), "w").write(json.dumps(train.resolve(argv).to_dict()))
-        k = int(argv[argv.index("--seed") + 1])
-        open(os.path.join(d, "metrics.jsonl"), "w").write(json.dumps({"seed": k, "env_steps": 800,
-                                                                      "success_rate": 0.5, "chunk": 1}) + "\n")
-        open(os.path.join(d, "queries.jsonl"), "w").write("")
-        return 0
-
-    monkeypatch.setattr(train, "main", fake_train)
+    monkeypatch.setattr(train, "main", one_seed_trainer(ran))
     tmpl = str(runs / "s{seed}")
     spec = write(tmp_path, "split_seeds = true\n" + BASE.replace("seeds = 2", "seeds = 3")
                  + f'[reuse]\n"point2d: base" = "{tmpl}"\n')
@@ -464,18 +469,7 @@ def test_split_seeds_reuse_the_seeds_a_run_has_and_train_the_others(tmp_path, ca
     once both are done a rerun does nothing and the table says which seed was reused."""
     run = finished_run(tmp_path, seeds=(0,))
     ran = []
-
-    def fake_train(argv):
-        d = argv[argv.index("--logdir") + 1]
-        ran.append(d)
-        os.makedirs(d, exist_ok=True)
-        open(os.path.join(d, "config.json"), "w").write(json.dumps(train.resolve(argv).to_dict()))
-        open(os.path.join(d, "metrics.jsonl"), "w").write(json.dumps({"seed": 1, "env_steps": 800,
-                                                                      "success_rate": 0.5, "chunk": 1}) + "\n")
-        open(os.path.join(d, "queries.jsonl"), "w").write("")
-        return 0
-
-    monkeypatch.setattr(train, "main", fake_train)
+    monkeypatch.setattr(train, "main", one_seed_trainer(ran))
     spec = write(tmp_path, "split_seeds = true\n" + BASE + f'[reuse]\n"point2d: base" = "{run}"\n')
     out = str(tmp_path / "out")
     assert sweep.main([spec, "--out", out]) == 0
