@@ -23,6 +23,7 @@ planner setting probed on 20 goals is read against the committed file's demos.
 from __future__ import annotations
 
 import argparse
+import math
 
 import jax.numpy as jnp
 import numpy as np
@@ -73,6 +74,15 @@ def reach(ag: np.ndarray, g: np.ndarray) -> list[str]:
     return out
 
 
+def mcnemar(b: int, c: int) -> float:
+    """Two-sided exact McNemar p of b vs c discordant pairs (a binomial test at 1/2)."""
+    m = b + c
+    if m == 0:
+        return 1.0
+    tail = sum(math.comb(m, i) for i in range(min(b, c) + 1)) / 2**m
+    return min(1.0, 2 * tail)
+
+
 def compare(env, files: list[str], first: int) -> None:
     """One summary row per demo file on their first ``first`` goals (the same goals in each)."""
     loaded = []
@@ -91,11 +101,17 @@ def compare(env, files: list[str], first: int) -> None:
     print(f"the first {n} goals of {len(files)} files\n")
     print("| file | goals met | which | position met | rotation met | median d_pos (cm) | median d_rot (rad) |")
     print("|---|---|---|---|---|---|---|")
+    oks = []
     for f, ag, g in loaded:
         b = breakdown(env, ag[:n], g[:n])
-        which = ", ".join(str(i) for i in np.flatnonzero(b["ok"]))
+        oks.append(b["ok"])
+        which = ", ".join(str(i) for i in np.flatnonzero(b["ok"])) if n <= 40 else f"({n} goals: not listed)"
         print(f"| {f} | {int(b['ok'].sum())} | {which or '-'} | {int(b['pos_met'].sum())} | {int(b['rot_met'].sum())} "
               f"| {100 * np.median(b['d_pos']):.2f} | {np.median(b['d_rot']):.3f} |")
+    if len(oks) == 2:
+        first, second = int((oks[0] & ~oks[1]).sum()), int((oks[1] & ~oks[0]).sum())
+        print(f"\nmet by both {int((oks[0] & oks[1]).sum())}, only by the first {first}, only by the second "
+              f"{second}; exact McNemar test, two-sided p = {mcnemar(first, second):.3f}")
 
 
 def main(argv=None) -> None:

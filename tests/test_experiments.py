@@ -250,6 +250,10 @@ def test_hand_mpc_limits_compare_on_hand_made_demo_files(tmp_path, native_envs, 
     rows = [line for line in out.splitlines() if line.startswith(f"| {tmp_path}")]
     assert rows[0].split(" | ")[1:5] == ["2", "0, 2", "2", "3"]
     assert rows[1].split(" | ")[1:5] == ["1", "1", "1", "3"]
+    assert "met by both 0, only by the first 2, only by the second 1; exact McNemar test, two-sided p = 1.000" in out
+    from experiments.hand_mpc_limits import mcnemar
+
+    assert mcnemar(0, 5) == 2 / 32 and mcnemar(3, 3) == 1.0 and mcnemar(0, 0) == 1.0  # by hand: 2 * C(5,0) / 2^5
     other = g.copy()
     other[:, 0] += 0.01
     c = write("c.npz", [[0, 0, 0]] * 3, other)
