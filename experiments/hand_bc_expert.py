@@ -25,6 +25,7 @@ DIR)``, ``--expert DIR``), its manifest holding this command and the measured su
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import time
@@ -34,9 +35,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from goaljax import demofile
+from goaljax.config import DDPGConfig
 from goaljax.expert import Expert, success_rate
 
-CLIP_OBS, NORM_CLIP, NORM_EPS = 200.0, 5.0, 0.01  # the DDPG defaults the shipped experts use
+_D = DDPGConfig()  # the input clipping and normalizer floor the shipped experts are trained with
+CLIP_OBS, NORM_CLIP, NORM_EPS = _D.clip_obs, _D.norm_clip, _D.norm_eps
 
 
 def dataset(arrays: dict, goals: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -99,8 +102,7 @@ def fit(env, train: tuple, val: tuple, steps: int, batch: int, lr: float, seed: 
         out = {"train_loss": float(tl), "val_loss": float(val_loss(actor_p, vo, vg, va))}
         if (i + 1) % 5 == 0 or i == 0:
             say(f"bc: {(i + 1) * 1000:,} steps: train {out['train_loss']:.4f}, held-out demos {out['val_loss']:.4f}")
-    return Expert(env.name, {**params, "actor": actor_p}, hidden, layers, env.action_size, CLIP_OBS, NORM_CLIP,
-                  {}, ""), out
+    return dataclasses.replace(template, params={**params, "actor": actor_p}), out
 
 
 def main(argv=None) -> int:
