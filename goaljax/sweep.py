@@ -510,16 +510,21 @@ def reused_for(spec: Spec, c: Cell, seed=None):
     if one != run:
         if not os.path.isdir(one):
             return None
-        if rundir.lock_holder(one) is not None:  # still being written: its program waits (plan_one)
+        if being_written(spec, c, one):  # its program waits (plan_one)
             return one
     return one if seed in run_seeds(one) else None
+
+
+def being_written(spec: Spec, c: Cell, run: str) -> bool:
+    """Whether ``run``, a ``{seed}`` folder of ``c``'s reuse path, is held by a goaljax.train run."""
+    return run != spec.reuse[c.key] and rundir.lock_holder(run) is not None
 
 
 def reused_seeds(spec: Spec, c: Cell) -> list:
     """The cell's seeds whose rows come from its reused run."""
     seeds = range(spec.seed, spec.seed + spec.seeds)
     got = {k: reused_for(spec, c, k if spec.split_seeds else None) for k in seeds}
-    return [k for k, run in got.items() if run and (run == spec.reuse[c.key] or rundir.lock_holder(run) is None)]
+    return [k for k, run in got.items() if run and not being_written(spec, c, run)]
 
 
 def cell_done(out: str, spec: Spec, c: Cell) -> bool:
@@ -595,8 +600,8 @@ def plan_one(spec: Spec, d: str, cells: list, argv: list, seed, done: bool) -> S
         return Step(cells, d, argv, "done", seed)
     run = reused_for(spec, cells[0], seed) if len(cells) == 1 else None
     if run:
-        if run != spec.reuse[cells[0].key] and rundir.lock_holder(run) is not None:
-            return Step(cells, d, argv, "wait", seed)  # its {seed} folder's run is still being written
+        if being_written(spec, cells[0], run):
+            return Step(cells, d, argv, "wait", seed)
         seeds = [seed] if seed is not None else list(range(spec.seed, spec.seed + spec.seeds))
         return Step(cells, d, argv, "reuse", seed, reuse_check(spec, cells[0], argv, seeds, run))
     if rundir.latest_checkpoint(d) is not None and os.path.isfile(os.path.join(d, "config.json")):
