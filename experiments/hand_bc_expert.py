@@ -11,7 +11,8 @@ inside the graph like the other shipped experts. This fits one and measures it:
   or both;
 * the policy: the shipped experts' shape (``goaljax.expert.Expert``: an MLP 3 x 256, tanh
   output, inputs normalized by the data's mean and std, clipped at 5), fitted by Adam on
-  the squared action error; a tenth of the demos held out for the validation loss;
+  the squared action error; a tenth of the demos held out, and the parameters kept from
+  the 1,000-step mark with the lowest loss on them (early stopping);
 * its success on ``--episodes`` fresh goals (native env, reference model; the
   deterministic evaluation ``python -m goaljax.expert eval`` runs), beside the planner's
   success on the file's goals.
@@ -96,13 +97,17 @@ def fit(env, train: tuple, val: tuple, steps: int, batch: int, lr: float, seed: 
     actor_p, st = params["actor"], opt.init(params["actor"])
     vo, vg, va = (jnp.asarray(x) for x in val)
     val_loss = jax.jit(loss)
-    out = {}
+    out, best, curve = {}, None, []
     for i in range(-(-steps // 1000)):
         actor_p, st, tl = run(actor_p, st, jax.random.fold_in(k_fit, i))
-        out = {"train_loss": float(tl), "val_loss": float(val_loss(actor_p, vo, vg, va))}
+        now = {"train_loss": float(tl), "val_loss": float(val_loss(actor_p, vo, vg, va)), "steps": (i + 1) * 1000}
+        curve.append(now["val_loss"])
+        if best is None or now["val_loss"] < out["val_loss"]:  # early stopping on the held-out demos
+            out, best = now, actor_p
         if (i + 1) % 5 == 0 or i == 0:
-            say(f"bc: {(i + 1) * 1000:,} steps: train {out['train_loss']:.4f}, held-out demos {out['val_loss']:.4f}")
-    return dataclasses.replace(template, params={**params, "actor": actor_p}), out
+            say(f"bc: {now['steps']:,} steps: train {now['train_loss']:.4f}, held-out demos {now['val_loss']:.4f}")
+    say(f"bc: kept the parameters after {out['steps']:,} steps (lowest held-out loss, {out['val_loss']:.4f})")
+    return dataclasses.replace(template, params={**params, "actor": best}), {**out, "val_curve": curve}
 
 
 def main(argv=None) -> int:
@@ -155,7 +160,8 @@ def main(argv=None) -> int:
                "train_wall_s": round(fit_s, 1), "physics": env.physics, "model": env.model, "command": cmd,
                "demos": {"file": a.file, "n": n, "met": int(arrays["ok"].sum()), "goals": a.goals,
                          "planner": meta.get("planner")},
-               "bc": {"steps": a.steps, "batch": a.batch, "lr": a.lr, **losses, "mean_action_val_loss": mean_loss},
+               "bc": {"steps": a.steps, "batch": a.batch, "lr": a.lr, "mean_action_val_loss": mean_loss,
+                      **{k: v for k, v in losses.items() if k != "steps"}, "kept_after_steps": losses["steps"]},
                "obs_size": env.observation_size, "goal_size": env.goal_size, "action_size": env.action_size,
                "architecture": {"hidden": pol.hidden, "layers": pol.layers, "output": "tanh"},
                "clip_obs": CLIP_OBS, "norm_clip": NORM_CLIP, "jax": jax.__version__,

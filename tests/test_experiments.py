@@ -287,8 +287,12 @@ def test_hand_bc_expert_fits_a_learnable_demo_file_and_saves_a_loadable_expert(t
     tr = dataset({k: v[:10] for k, v in d.items()}, "own")
     va = dataset({k: v[10:] for k, v in d.items()}, "own")
     mean_loss = float(np.mean(np.sum((va[2] - tr[2].mean(0)) ** 2, -1)))
-    _, losses = fit(env, tr, va, 2000, 256, 1e-3, 0, say=lambda s: None)
+    pol, losses = fit(env, tr, va, 2000, 256, 1e-3, 0, say=lambda s: None)
     assert losses["val_loss"] < 0.5 * mean_loss, (losses, mean_loss)
+    # early stopping: the policy returned is the one with the lowest held-out loss
+    assert len(losses["val_curve"]) == 2 and losses["val_loss"] == min(losses["val_curve"])
+    refit = float(np.mean(np.sum((np.asarray(jax.vmap(pol)(va[0], va[1])) - va[2]) ** 2, -1)))
+    assert abs(refit - losses["val_loss"]) < 1e-4 * max(1.0, refit)
     path = str(tmp_path / "demos.npz")
     demofile.save(path, d, {"task": "hand_block", "n": n})
     out = str(tmp_path / "bc_expert")
