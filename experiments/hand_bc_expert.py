@@ -43,14 +43,16 @@ _D = DDPGConfig()  # the input clipping and normalizer floor the shipped experts
 CLIP_OBS, NORM_CLIP, NORM_EPS = _D.clip_obs, _D.norm_clip, _D.norm_eps
 
 
-def dataset(arrays: dict, goals: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(obs (M, o), goal (M, g), action (M, a)) of every demo step, per ``goals``."""
+def dataset(arrays: dict, goals: str, start=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(obs (M, o), goal (M, g), action (M, a)) of every demo step, per ``goals``; with
+    ``start`` (n,), only episode i's steps from start[i] on (a hand_dagger file's planner steps)."""
     obs, u, ag, g = (np.asarray(arrays[k], np.float32) for k in ("obs", "u", "ag", "g"))
     n, H = u.shape[:2]
-    o = obs[:, :H].reshape(n * H, -1)
-    a = u.reshape(n * H, -1)
-    own = np.repeat(g, H, axis=0)
-    final = np.repeat(ag[:, -1], H, axis=0)  # the pose each demo ended in: met at its last step
+    keep = np.ones(n * H, bool) if start is None else (np.arange(H)[None] >= np.asarray(start)[:, None]).reshape(-1)
+    o = obs[:, :H].reshape(n * H, -1)[keep]
+    a = u.reshape(n * H, -1)[keep]
+    own = np.repeat(g, H, axis=0)[keep]
+    final = np.repeat(ag[:, -1], H, axis=0)[keep]  # the pose each demo ended in: met at its last step
     if goals == "own":
         return o, own, a
     if goals == "final":
@@ -121,6 +123,8 @@ def main(argv=None) -> int:
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--episodes", type=int, default=1000, help="fresh goals the policy is measured on")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--more", nargs="+", default=[], metavar="FILE",
+                   help="experiments/hand_dagger.py files: their planner steps are fitted too")
     p.add_argument("--out", default=None, help="save the policy as an expert folder here")
     a = p.parse_args(argv)
     if a.steps < 1000 or a.batch < 1 or a.lr <= 0 or a.episodes < 1:
@@ -137,6 +141,18 @@ def main(argv=None) -> int:
     n_val = max(1, n // 10)
     pick = lambda idx: {k: np.asarray(v)[idx] for k, v in arrays.items()}
     train, val = dataset(pick(perm[n_val:]), a.goals), dataset(pick(perm[:n_val]), a.goals)
+    more = []
+    for f in a.more:
+        try:
+            extra, extra_meta = demofile.load(f, env)
+        except demofile.DemoFileError as e:
+            raise SystemExit(f"error: {e}")
+        if "t0" not in extra_meta:
+            raise SystemExit(f"error: --more {f} is not an experiments/hand_dagger.py file (its meta has no t0)")
+        part = dataset(extra, a.goals, extra_meta["t0"])
+        train = tuple(np.concatenate([x, y]) for x, y in zip(train, part))
+        more.append({"file": f, "n": len(extra["ok"]), "steps": len(part[0]), "met": int(extra["ok"].sum())})
+        print(f"bc: --more {f}: {len(extra['ok'])} episodes, {len(part[0]):,} planner steps fitted", file=sys.stderr)
     u = np.asarray(arrays["u"], np.float64)
     mean_loss = float(np.mean(np.sum((val[2] - train[2].mean(0)) ** 2, -1)))
     jitter = float(np.mean(np.sum((u[:, 1:] - u[:, :-1]) ** 2, -1)))
@@ -159,7 +175,7 @@ def main(argv=None) -> int:
         man = {"task": a.task, "algo": "bc", "trained_env_steps": 0, "seed": a.seed, "checkpoint": "bc",
                "train_wall_s": round(fit_s, 1), "physics": env.physics, "model": env.model, "command": cmd,
                "demos": {"file": a.file, "n": n, "met": int(arrays["ok"].sum()), "goals": a.goals,
-                         "planner": meta.get("planner")},
+                         "planner": meta.get("planner"), "more": more},
                "bc": {"steps": a.steps, "batch": a.batch, "lr": a.lr, "mean_action_val_loss": mean_loss,
                       **{k: v for k, v in losses.items() if k != "steps"}, "kept_after_steps": losses["steps"]},
                "obs_size": env.observation_size, "goal_size": env.goal_size, "action_size": env.action_size,

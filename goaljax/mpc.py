@@ -210,8 +210,9 @@ class Planner:
         j[:, -1] *= end if end is not None else c.terminal
         return j.sum(-1)
 
-    def plan_once(self, row, goal, rng):
-        """One episode from ``row`` toward ``goal``: ((H, nu) float32 actions, met)."""
+    def plan_once(self, row, goal, rng, start: int = 0):
+        """The episode from env step ``start`` (its state ``row``) toward ``goal``: ((H - start,
+        nu) float32 actions, met at the episode's last step)."""
         import mujoco
 
         from goaljax.envs.physics.base import STATE_SPEC
@@ -223,7 +224,9 @@ class Planner:
         mujoco.mj_setState(m, d, np.asarray(row, np.float64), STATE_SPEC)
         actions = []
         full = np.empty(self.nfull)
-        for t_env in range(H):
+        if not 0 <= start < H:
+            raise MPCError(f"a plan starts at env step 0 to {H - 1}, not {start}")
+        for t_env in range(start, H):
             mujoco.mj_getState(m, d, full, mujoco.mjtState.mjSTATE_FULLPHYSICS)
             k = min(K, H - t_env) if c.to_end else K
             end = c.end_weight if c.to_end and t_env + k == H else None
@@ -261,12 +264,13 @@ class Planner:
                 nominal = np.concatenate([plan_knots[1:], plan_knots[-1:]])
         return np.stack(actions), self.met(d.qpos[self.obj_q : self.obj_q + 7], goal)
 
-    def episode(self, row, goal, rng=None):
-        """Plan the episode, again from its start (fresh samples) while it misses the goal,
-        at most ``tries`` times: ((H, nu) actions, met, tries used); the last try is kept."""
+    def episode(self, row, goal, rng=None, start: int = 0):
+        """Plan the episode (from env step ``start``, its state ``row``), again from there
+        (fresh samples) while it misses the goal, at most ``tries`` times: ((H - start, nu)
+        actions, met, tries used); the last try is kept."""
         rng = self.rng if rng is None else rng
         for k in range(self.cfg.tries):
-            u, ok = self.plan_once(row, np.asarray(goal, np.float64), rng)
+            u, ok = self.plan_once(row, np.asarray(goal, np.float64), rng, start)
             if ok:
                 break
         return u, ok, k + 1

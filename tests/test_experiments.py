@@ -320,3 +320,48 @@ def test_hand_mpc_limits_reach_on_hand_made_trajectories():
     z_row, y_row = reach(ag, g)
     assert z_row.split(" | ")[1:5] == ["1", "6.0", "5.5 (5.5)", "2.0"] and z_row.endswith("| 1.00 |")
     assert y_row.split(" | ")[1:5] == ["1", "5.0", "2.0 (2.0)", "2.0"] and y_row.endswith("| 0.00 |")
+
+
+@pytest.mark.timeout(300)
+def test_hand_dagger_episodes_are_the_clone_then_the_planner(tmp_path, native_envs):
+    """Each episode is the clone's for t0 steps, then the planner's, and the whole is an
+    episode of the env (its replay from the reset ends where it says); a rerun continues
+    the file, other settings are refused in one line; hand_bc_expert --more fits only the
+    planner's steps."""
+    import os
+
+    from experiments.hand_bc_expert import dataset
+    from experiments.hand_dagger import main
+    from goaljax import demofile, expert, mpc
+
+    env = native_envs("hand_block")
+    clone = os.path.join(os.path.dirname(expert.__file__), "experts", "hand_block")
+    out = str(tmp_path / "dagger.npz")
+    tiny = ["--samples", "3", "--horizon", "2"]
+    assert main([out, "--task", "hand_block", "--expert", clone, "--goals", "1", *tiny]) == 0
+    assert main([out, "--task", "hand_block", "--expert", clone, "--goals", "2", *tiny]) == 0  # continued
+    arrays, meta = demofile.load(out, env)
+    assert meta["n"] == 2 and len(meta["t0"]) == 2 and meta["by"] == "dagger"
+    H = env.episode_length
+    pol = expert.load("hand_block", clone, env=env)
+    replay = mpc.replayer(env)
+    for i, t0 in enumerate(meta["t0"]):
+        s0 = jax.jit(env.reset)(jax.random.fold_in(jax.random.PRNGKey(1), i))
+        np.testing.assert_array_equal(np.asarray(s0.desired_goal), arrays["g"][i])
+        obs, ag, ok = replay(s0, jax.numpy.asarray(arrays["u"][i]))
+        np.testing.assert_array_equal(np.asarray(ag), arrays["ag"][i])  # a real episode of the env
+        assert float(ok) == arrays["ok"][i]
+        if t0 > 0:  # the clone's own first action
+            np.testing.assert_allclose(arrays["u"][i][0], np.asarray(pol(s0.obs, s0.desired_goal)), atol=1e-6)
+    with pytest.raises(SystemExit, match="other settings") as e:
+        main([out, "--task", "hand_block", "--expert", clone, "--goals", "3", "--samples", "4", "--horizon", "2"])
+    assert "\n" not in str(e.value)
+    o, g, a = dataset(arrays, "own", meta["t0"])
+    assert len(o) == sum(H - t for t in meta["t0"])
+    np.testing.assert_array_equal(a[: H - meta["t0"][0]], arrays["u"][0][meta["t0"][0]:])
+    plain = str(tmp_path / "plain.npz")  # a demo file without t0 is not taken as DAgger data
+    demofile.save(plain, arrays, {"task": "hand_block", "n": 2})
+    from experiments.hand_bc_expert import main as bc_main
+    with pytest.raises(SystemExit, match="no t0") as e:
+        bc_main([plain, "--task", "hand_block", "--more", plain])
+    assert "\n" not in str(e.value)
