@@ -5,6 +5,9 @@ episode's exact physics state, ``samples`` control sequences over ``horizon`` en
 are rolled out with ``mujoco.rollout`` on the planning model (the nominal plan kept as
 sample 0, the others the nominal plus N(0, sigma²) in action space); the cheapest one's
 first env step is executed on the env's own model and the plan is shifted by one step.
+Each sample's perturbation is drawn at ``noise_knots`` knots over the plan and linear
+between them (smooth; with 0 they are independent per step, and the executed actions are
+a bounded random walk that a fitted network predicts no better than their mean).
 Cost per planned env step t, on the object's pose against the goal::
 
     min(d_pos / pos_scale + d_rot / rot_scale, cap) + drop · 1[object below 8 cm]
@@ -64,9 +67,9 @@ class MPCConfig:
     samples: int = _f(32, "control sequences rolled out per env step (the nominal plan is one of them)")
     horizon: int = _f(24, "planned env steps")
     knots: int = _f(0, "spline knots over the horizon, linear between them (0: one action per env step)")
-    noise_knots: int = _f(0, "draw each sample's perturbation at this many knots over the planned steps and "
-                             "interpolate linearly between them: smooth perturbations of a per-step plan "
-                             "(0: independent noise at every env step)")
+    noise_knots: int = _f(4, "draw each sample's perturbation at this many knots over the planned steps (at "
+                             "most one per planned step) and interpolate linearly between them: smooth "
+                             "perturbations of a per-step plan (0: independent noise at every env step)")
     sigma: float = _f(0.25, "sample std in action space ([-1, 1])")
     pos_scale: float = _f(0.0, "metres per unit of position cost (0: the task's success threshold)")
     rot_scale: float = _f(0.1, "radians per unit of rotation cost")
@@ -99,8 +102,8 @@ def check(cfg: MPCConfig, env) -> None:
             raise MPCError(f"--{name} must be at least 1, got {getattr(cfg, name)}")
     if cfg.knots and not 2 <= cfg.knots <= cfg.horizon:
         raise MPCError(f"--knots must be 0 or 2 to --horizon ({cfg.horizon}), got {cfg.knots}")
-    if cfg.noise_knots and not 2 <= cfg.noise_knots <= cfg.horizon:
-        raise MPCError(f"--noise_knots must be 0 or 2 to --horizon ({cfg.horizon}), got {cfg.noise_knots}")
+    if cfg.noise_knots == 1 or cfg.noise_knots < 0:
+        raise MPCError(f"--noise_knots must be 0 or at least 2, got {cfg.noise_knots}")
     if cfg.to_end and cfg.knots:
         raise MPCError("--to_end plans one action per env step: use it with --knots 0 (or --no-to_end)")
     if cfg.cost not in COSTS:
@@ -323,6 +326,39 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
 
 
 # ----- answering GoAL's queries (--expert mpc) ---------------------------------------------
+RUN_FILE = "mpc.json"  # the planner settings a run's queries are planned with
+
+
+def run_planner(logdir: str, threads: int = 1, say=None) -> MPCConfig:
+    """The planner of the run in ``logdir``: the settings in its mpc.json; for a run with
+    checkpoints but no mpc.json (begun before runs recorded it) the defaults with the
+    PREDATES values; for a new run today's defaults. Written to mpc.json if absent, so a
+    resumed run plans as it began whatever the defaults have become since."""
+    from goaljax import rundir
+
+    names = {f.name for f in dataclasses.fields(MPCConfig)} - {"threads"}
+    path = os.path.join(logdir, RUN_FILE)
+    if os.path.exists(path):
+        have = rundir.read_json(path)
+        unknown = sorted(set(have) - names)
+        if unknown:
+            raise MPCError(f"{path} names planner settings this goaljax does not know ({', '.join(unknown)})")
+        cfg = MPCConfig(**{**PREDATES, **have, "threads": threads})
+        how = "as the run recorded"
+    elif rundir.latest_checkpoint(logdir) is not None:
+        cfg = MPCConfig(**{**PREDATES, "threads": threads})
+        how = "as planned before runs recorded them"
+    else:
+        cfg, how = MPCConfig(threads=threads), "the defaults"
+    check_fields = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "threads"}
+    if not os.path.exists(path):
+        os.makedirs(logdir, exist_ok=True)
+        rundir.write_json(path, check_fields)
+    if say is not None:
+        say(f"queries: planner settings {how} ({path})")
+    return cfg
+
+
 class QueryPlanner(HostAnswers):
     """goaljax.train's hook for ``--expert mpc``: GoAL's queries trigger inside the graph as
     usual, but their demos are planned here, at the chunk's end, from each query's initial
@@ -349,7 +385,8 @@ class QueryPlanner(HostAnswers):
         self.reset_to = jax.jit(env.reset_to)
         c = self.cfg
         self.say(f"queries: planned by the MPC demonstrator at each chunk's end ({c.samples} samples x {c.horizon} "
-                 f"env steps, {c.cost} cost, {c.threads} threads; tens of seconds a query, training waits)")
+                 f"env steps, {c.cost} cost, noise at {f'{c.noise_knots} knots' if c.noise_knots else 'every step'}, {c.threads} threads; "
+                 f"tens of seconds a query, training waits)")
         return carry
 
     def after_chunk(self, carry, m, ci, steps):

@@ -39,7 +39,7 @@ def test_bad_settings_fail_in_one_line(block):
     for cfg, word in [(dataclasses.replace(TINY, samples=0), "--samples"),
                       (dataclasses.replace(TINY, plan_timestep=0.03), "--plan_timestep"),
                       (dataclasses.replace(TINY, knots=2), "--knots 0"),
-                      (dataclasses.replace(TINY, noise_knots=3), "--noise_knots"),
+                      (dataclasses.replace(TINY, noise_knots=1), "--noise_knots"),
                       (dataclasses.replace(TINY, cost="cubic"), "--cost")]:
         with pytest.raises(mpc.MPCError, match=word) as e:
             mpc.check(cfg, block)
@@ -84,27 +84,30 @@ def test_executed_plan_is_the_envs_own_episode(block):
 
 @pytest.mark.timeout(300)
 def test_the_shipped_block_demos_are_what_the_planner_plans(block):
-    """The committed hand_block demo file (400 demos, the library defaults, seed 0) is
-    what the planner still plans: its goal 0, which it met, is met again, starting with the
-    same actions (the first steps; later ones may drift in the last bits on another CPU
-    or MuJoCo build); its recorded meta says the success the docs quote."""
+    """The committed hand_block demo file of the library defaults (400 demos, knotted
+    noise, seed 0) is what the planner still plans: its goal 2, the first it met, is met
+    again, starting with the same actions (the first steps; later ones may drift in the
+    last bits on another CPU or MuJoCo build); its recorded meta says the success the docs
+    quote. The older file (independent noise per step) is recorded as planned then."""
     import os
 
     import jax
 
-    path = os.path.join(os.path.dirname(__file__), "..", "experiments", "results", "hand_mpc_demos", "hand_block.npz")
-    arrays, meta = demofile.load(path, block)
-    assert meta["n"] == 400 and int(arrays["ok"].sum()) == 57 and meta["planner"]["samples"] == 32
-    assert arrays["ok"][0] == 1.0
+    here = os.path.join(os.path.dirname(__file__), "..", "experiments", "results", "hand_mpc_demos")
+    arrays, meta = demofile.load(os.path.join(here, "hand_block_knots4.npz"), block)
+    assert meta["n"] == 400 and int(arrays["ok"].sum()) == 89 and meta["planner"]["samples"] == 32
+    assert arrays["ok"][:3].tolist() == [0.0, 0.0, 1.0]
     cfg = mpc.MPCConfig()
     recorded = {k: v for k, v in meta["planner"].items() if k != "threads"}
-    assert {k: v for k, v in dataclasses.asdict(cfg).items() if k in recorded} == recorded  # the defaults recorded it
-    assert set(dataclasses.asdict(cfg)) - set(recorded) - {"threads"} == {"exact_last", "noise_knots"}  # newer, at 0
+    assert {k: v for k, v in dataclasses.asdict(cfg).items() if k != "threads"} == recorded  # the defaults recorded it
+    _, old = demofile.load(os.path.join(here, "hand_block.npz"), block)
+    assert old["n"] == 400 and old["success"] == 57 / 400
+    assert {**recorded, **mpc.PREDATES} == {**old["planner"], **mpc.PREDATES} and "noise_knots" not in old["planner"]
     p = mpc.Planner(block, cfg, meta["seed"])
-    s0 = jax.jit(block.reset)(jax.random.fold_in(jax.random.PRNGKey(meta["seed"]), 0))
-    np.testing.assert_array_equal(np.asarray(s0.desired_goal), arrays["g"][0])
-    ep, _, _ = mpc.demo_from(p, mpc.replayer(block), s0, np.random.default_rng([meta["seed"], 0]))
-    np.testing.assert_allclose(ep["u"][:5], arrays["u"][0][:5], atol=1e-6)
+    s0 = jax.jit(block.reset)(jax.random.fold_in(jax.random.PRNGKey(meta["seed"]), 2))
+    np.testing.assert_array_equal(np.asarray(s0.desired_goal), arrays["g"][2])
+    ep, _, _ = mpc.demo_from(p, mpc.replayer(block), s0, np.random.default_rng([meta["seed"], 2]))
+    np.testing.assert_allclose(ep["u"][:5], arrays["u"][2][:5], atol=1e-6)
     assert ep["ok"] == 1.0
 
 
@@ -135,21 +138,23 @@ def test_record_resumes_and_refuses_other_settings(tmp_path, block):
 
 def test_a_file_older_than_a_setting_continues_only_at_the_settings_old_value(tmp_path, block, monkeypatch):
     """A file whose meta predates noise_knots was planned without it: it is continued
-    with --noise_knots 0, also were the default to change, and refused with 4."""
+    with --noise_knots 0 and refused with today's default 4 (or any other table value)."""
     import json
 
     a = str(tmp_path / "a.npz")
-    mpc.record(mpc.RecordConfig(goals=1, out=a, seed=5), TINY)
+    plain = dataclasses.replace(TINY, noise_knots=0)
+    mpc.record(mpc.RecordConfig(goals=1, out=a, seed=5), plain)
     arrays, meta = demofile.load(a, block)
     del meta["planner"]["noise_knots"]
     demofile.save(a, arrays, meta)
     with monkeypatch.context() as m:  # the table, not today's default, says how the file was planned
         m.setitem(mpc.PREDATES, "noise_knots", 2)
         with pytest.raises(mpc.MPCError, match="other settings .*planner"):
-            mpc.record(mpc.RecordConfig(goals=2, out=a, seed=5), TINY)
+            mpc.record(mpc.RecordConfig(goals=2, out=a, seed=5), plain)
+    assert TINY.noise_knots == 4  # today's default
     with pytest.raises(mpc.MPCError, match="other settings .*planner"):
-        mpc.record(mpc.RecordConfig(goals=2, out=a, seed=5), dataclasses.replace(TINY, noise_knots=2))
-    mpc.record(mpc.RecordConfig(goals=2, out=a, seed=5), TINY)
+        mpc.record(mpc.RecordConfig(goals=2, out=a, seed=5), TINY)
+    mpc.record(mpc.RecordConfig(goals=2, out=a, seed=5), plain)
     with np.load(a) as z:
         assert json.loads(str(z["meta"]))["n"] == 2
     assert set(mpc.PREDATES) <= set(dataclasses.asdict(TINY))
@@ -218,3 +223,34 @@ def test_goal_queries_answered_by_the_planner(tmp_path):
     assert said[0].startswith("queries: planned by the MPC demonstrator") and "3 samples x 2 env steps" in said[0]
     assert len(said) == 3 and all("mpc: seed 0, query at iteration" in s for s in said[1:])
     assert [r["iteration"] for r in rows] == [r["chunk"] for r in rows]  # eval_every 1: answered in its chunk
+
+
+def test_a_run_plans_its_queries_with_the_settings_it_began_with(tmp_path):
+    """mpc.json pins a run's planner: a new run writes today's defaults, a resumed one
+    reads what it wrote (whatever the defaults are now), a run begun before the file
+    existed gets the PREDATES values, and an unknown setting is refused in one line."""
+    import json
+    import os
+
+    from goaljax import rundir
+
+    new = str(tmp_path / "new")
+    assert mpc.run_planner(new, threads=3) == mpc.MPCConfig(threads=3)
+    path = os.path.join(new, mpc.RUN_FILE)
+    rec = json.load(open(path))
+    assert "threads" not in rec and rec["noise_knots"] == mpc.MPCConfig().noise_knots
+    rec["samples"] = 7
+    rundir.write_json(path, rec)
+    assert mpc.run_planner(new).samples == 7  # as the run recorded
+    del rec["noise_knots"]  # a file older than a setting: planned at its old value
+    rundir.write_json(path, rec)
+    assert mpc.run_planner(new).noise_knots == mpc.PREDATES["noise_knots"]
+    old = str(tmp_path / "old")
+    os.makedirs(os.path.join(old, rundir.CKPT, "3"))  # checkpoints, no mpc.json
+    cfg = mpc.run_planner(old)
+    assert all(getattr(cfg, k) == v for k, v in mpc.PREDATES.items()) and cfg.samples == mpc.MPCConfig().samples
+    assert json.load(open(os.path.join(old, mpc.RUN_FILE)))["noise_knots"] == mpc.PREDATES["noise_knots"]
+    rundir.write_json(path, {**rec, "colour": 1})
+    with pytest.raises(mpc.MPCError, match="colour") as e:
+        mpc.run_planner(new)
+    assert "\n" not in str(e.value)
