@@ -37,7 +37,8 @@ import numpy as np
 
 from goaljax import demofile
 from goaljax.config import DDPGConfig
-from goaljax.expert import Expert, success_rate
+from goaljax.expert import Expert
+from goaljax.mpc import DROPPED_Z
 
 _D = DDPGConfig()  # the input clipping and normalizer floor the shipped experts are trained with
 CLIP_OBS, NORM_CLIP, NORM_EPS = _D.clip_obs, _D.norm_clip, _D.norm_eps
@@ -112,6 +113,34 @@ def fit(env, train: tuple, val: tuple, steps: int, batch: int, lr: float, seed: 
     return dataclasses.replace(template, params={**params, "actor": best}), {**out, "val_curve": curve}
 
 
+def goal_use(pol, o, g, seed: int = 0) -> float:
+    """Mean squared change of the policy's action when each row's goal is swapped for
+    another row's (how much the fitted policy uses the goal; compare the actions' variance)."""
+    perm = np.random.default_rng(seed).permutation(len(g))
+    f = jax.jit(jax.vmap(pol))
+    return float(np.mean(np.sum((np.asarray(f(o, g)) - np.asarray(f(o, g[perm]))) ** 2, -1)))
+
+
+def final_errors(env, pol, episodes: int, seed: int, chunk: int = 1000) -> dict:
+    """Success and the last step's errors on ``episodes`` fresh goals: the goals and numbers
+    of ``goaljax.expert.success_rate(env, pol, episodes, seed)``."""
+    from goaljax.expert import final_states
+
+    chunk = min(chunk, episodes)
+    run = jax.jit(lambda k: final_states(env, pol, k, chunk))
+    key, out = jax.random.PRNGKey(seed), []
+    for _ in range(-(-episodes // chunk)):
+        key, k = jax.random.split(key)
+        s = run(k)
+        d_pos, d_rot = env.goal_distances(s.achieved_goal, s.desired_goal)
+        out.append(np.stack([np.asarray(s.success), np.asarray(d_pos), np.asarray(d_rot),
+                             np.asarray(s.achieved_goal)[:, 2] < DROPPED_Z], 1))
+    x = np.concatenate(out)[:episodes]
+    return {"rate": float(x[:, 0].mean()), "position_met": float(np.mean(x[:, 1] < env.distance_threshold)),
+            "rotation_met": float(np.mean(x[:, 2] < 0.1)), "median_d_pos_cm": float(np.median(x[:, 1]) * 100),
+            "median_d_rot": float(np.median(x[:, 2])), "dropped": float(x[:, 3].mean())}  # DROPPED_Z: below 8 cm, fallen
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("file", help="a demo file (python -m goaljax.mpc)")
@@ -165,7 +194,15 @@ def main(argv=None) -> int:
     pol, losses = fit(env, train, val, a.steps, a.batch, a.lr, a.seed, say=lambda s: print(s, file=sys.stderr))
     fit_s = time.time() - t0
     t0 = time.time()
-    rate = success_rate(env, pol, a.episodes, seed=20_000)
+    uses = goal_use(pol, val[0], val[1], a.seed)
+    print(f"bc: swapping the held-out rows' goals changes the action by {uses:.3f} (squared; the demos' action "
+          f"variance is {float(np.sum(val[2].var(0))):.2f}, the fit's held-out error {losses['val_loss']:.2f})",
+          file=sys.stderr)
+    ev = final_errors(env, pol, a.episodes, seed=20_000)
+    rate = ev["rate"]
+    print(f"bc: on {a.episodes} fresh goals: position met {ev['position_met']:.3f}, rotation met "
+          f"{ev['rotation_met']:.3f}, median final error {ev['median_d_pos_cm']:.1f} cm and {ev['median_d_rot']:.2f} "
+          f"rad, dropped {ev['dropped']:.3f}", file=sys.stderr)
     print(f"bc: success {rate:.4f} on {a.episodes} fresh goals ({time.time() - t0:.0f} s); fit {fit_s:.0f} s; "
           f"planner's own success on the file's goals {float(arrays['ok'].mean()):.3f}")
     if a.out:
@@ -181,6 +218,7 @@ def main(argv=None) -> int:
                "obs_size": env.observation_size, "goal_size": env.goal_size, "action_size": env.action_size,
                "architecture": {"hidden": pol.hidden, "layers": pol.layers, "output": "tanh"},
                "clip_obs": CLIP_OBS, "norm_clip": NORM_CLIP, "jax": jax.__version__,
+               "goal_use": uses, "final_errors": ev,
                "success": {"rate": rate, "episodes": a.episodes, "physics": env.physics, "model": env.model,
                            "goals": "fresh resets from PRNGKey(20000)"},
                "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}

@@ -89,6 +89,7 @@ def main() -> None:
             "`python -m experiments.hand_mpc_probe`, one JSON line per setting in `results*.jsonl`),",
             "`hand_mpc_demos/` (the MPC demonstrator's demo files and their logs: `python -m goaljax.mpc`),",
             "`hand_bc_expert/` (a network cloned from those demos: `python -m experiments.hand_bc_expert`),",
+            "`hand_dagger/` (the planner taking over from states that clone reaches: `python -m experiments.hand_dagger`),",
             "`*_breakdown.md` and `hand_reach_reachability.md` (expert analyses, docs/experts.md).", ""]
     open(os.path.join(ROOT, "README.md"), "w").write("\n".join(out))
 

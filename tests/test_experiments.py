@@ -300,6 +300,13 @@ def test_hand_bc_expert_fits_a_learnable_demo_file_and_saves_a_loadable_expert(t
     e = expert.load("hand_block", out, env=env)
     assert e.manifest["algo"] == "bc" and e.manifest["success"]["episodes"] == 2
     assert e.manifest["demos"]["n"] == n and "mean_action_val_loss" in e.manifest["bc"]
+    from experiments.hand_bc_expert import final_errors, goal_use
+    from goaljax.expert import success_rate
+    ev = final_errors(env, e, 3, seed=4)
+    assert ev["rate"] == success_rate(env, e, 3, seed=4) and 0 <= ev["rotation_met"] <= 1
+    assert ev["median_d_pos_cm"] > 0 and e.manifest["final_errors"]["rate"] == e.manifest["success"]["rate"]
+    blind = lambda o, g: jax.numpy.tanh(o[:20])  # a policy that ignores the goal uses it not at all
+    assert goal_use(blind, o[::H], g[::H]) == 0.0 and goal_use(lambda o, g: g[:1] * 0 + g[0], o[::H], g[::H]) > 0
     u = jax.jit(lambda o, g: e(o, g))(jax.numpy.zeros(env.observation_size), jax.numpy.zeros(env.goal_size))
     assert u.shape == (env.action_size,) and float(jax.numpy.abs(u).max()) <= 1.0
 
