@@ -62,7 +62,7 @@ def test_knotted_noise_is_linear_between_its_knots(block):
     np.testing.assert_allclose(n[:, 3], (z[:, 1] + z[:, 2]) / 2, rtol=0, atol=1e-15)
     short = p.noise(np.random.default_rng(7), 2)
     np.testing.assert_array_equal(short, np.random.default_rng(7).normal(0.0, 0.25, (4, 2, p.nu)))
-    plain = mpc.Planner(block, mpc.MPCConfig(samples=4, horizon=5)).noise(np.random.default_rng(7), 5)
+    plain = mpc.Planner(block, mpc.MPCConfig(samples=4, horizon=5, noise_knots=0)).noise(np.random.default_rng(7), 5)
     np.testing.assert_array_equal(plain, np.random.default_rng(7).normal(0.0, 0.25, (4, 5, p.nu)))
 
 
