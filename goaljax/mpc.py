@@ -384,9 +384,10 @@ class QueryPlanner(HostAnswers):
         self.replay = replayer(env)
         self.reset_to = jax.jit(env.reset_to)
         c = self.cfg
+        noise = f"{c.noise_knots} knots" if c.noise_knots else "every step"
         self.say(f"queries: planned by the MPC demonstrator at each chunk's end ({c.samples} samples x {c.horizon} "
-                 f"env steps, {c.cost} cost, noise at {f'{c.noise_knots} knots' if c.noise_knots else 'every step'}, {c.threads} threads; "
-                 f"tens of seconds a query, training waits)")
+                 f"env steps, {c.cost} cost, noise at {noise}, {c.threads} threads; tens of seconds a query, "
+                 f"training waits)")
         return carry
 
     def after_chunk(self, carry, m, ci, steps):

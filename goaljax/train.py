@@ -616,12 +616,15 @@ def query_hook(cfg: Config):
     (mpc: goaljax.mpc's planner), else None."""
     if cfg.run.algo != "goal" or cfg.goal.expert != "mpc":
         return None
-    from goaljax.mpc import QueryPlanner, run_planner
+    from goaljax.mpc import MPCError, QueryPlanner, run_planner
 
     # training waits while a query is planned: its rollouts may take the CPUs (the same bits);
     # a resumed run plans with the settings it began with (LOGDIR/mpc.json)
-    planner = run_planner(cfg.run.logdir, threads=max(1, min(os.cpu_count() or 1, 8)),
-                          say=lambda s: print(s, file=sys.stderr, flush=True))
+    try:
+        planner = run_planner(cfg.run.logdir, threads=max(1, min(os.cpu_count() or 1, 8)),
+                              say=lambda s: print(s, file=sys.stderr, flush=True))
+    except MPCError as e:
+        raise SystemExit(f"error: {e}")
     return QueryPlanner(planner, cfg.run.logdir)
 
 
