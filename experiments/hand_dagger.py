@@ -118,13 +118,12 @@ def main(argv=None) -> int:
             arrays, meta = demofile.load(a.out, env)
         except demofile.DemoFileError as e:
             raise SystemExit(f"error: {a.out} exists and is not this task's demo file ({e}); nothing is overwritten")
-        diff = sorted(k for k in want if (meta.get(k)["sha"] if k == "expert" and meta.get(k) else meta.get(k))
-                      != (want[k]["sha"] if k == "expert" else want[k]))
+        same = lambda m: {**{k: m.get(k) for k in want}, "expert": (m.get("expert") or {}).get("sha")}
+        diff = sorted(k for k in want if same(meta)[k] != same(want)[k])  # the clone by its parameters, not its path
         if diff:
             raise SystemExit(f"error: {a.out} was recorded with other settings ({', '.join(diff)}); "
                              f"pass another file (nothing is overwritten)")
-        n = len(arrays["ok"])
-        eps = [{k: arrays[k][i] for k in demofile.FIELDS} for i in range(n)]
+        eps = demofile.episodes(arrays)
         t0s, clone_ok, secs = list(meta["t0"]), list(meta["clone_ok"]), list(meta["seconds"])
     planner = mpc.Planner(env, cfg, a.seed)
     replay = mpc.replayer(env)
@@ -143,7 +142,7 @@ def main(argv=None) -> int:
         ok = [e["ok"] > 0.5 for e in eps]
         meta = {**want, "n": len(eps), "success": float(np.mean(ok)), "t0": t0s, "clone_ok": clone_ok,
                 "seconds": secs}
-        demofile.save(a.out, {f: np.stack([e[f] for e in eps]) for f in demofile.FIELDS}, meta)
+        demofile.save_episodes(a.out, eps, meta)
         print(f"dagger: {i + 1}/{a.goals}: planner from step {t0}, {secs[-1]:.1f} s, "
               f"{'met' if ok[-1] else 'missed'} (clone alone: {'met' if clone_ok[-1] else 'missed'}); "
               f"{sum(ok)} of {len(ok)} met, the clone alone {int(sum(clone_ok))}", file=sys.stderr, flush=True)

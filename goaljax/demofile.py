@@ -38,6 +38,16 @@ def save(path: str, demos: dict, meta: dict) -> None:
     os.replace(tmp, path)
 
 
+def episodes(arrays: dict) -> list:
+    """A file's arrays as one dict of FIELDS per episode (to append to and ``save_episodes``)."""
+    return [{k: arrays[k][i] for k in FIELDS} for i in range(arrays["ok"].shape[0])]
+
+
+def save_episodes(path: str, eps: list, meta: dict) -> None:
+    """``save`` of a list of per-episode dicts (each with the FIELDS)."""
+    save(path, {k: np.stack([e[k] for e in eps]) for k in FIELDS}, meta)
+
+
 def load(path: str, env) -> tuple[dict, dict]:
     """(arrays, meta) of a demo file for ``env``'s task; DemoFileError if it does not fit."""
     if not os.path.isfile(path):

@@ -456,7 +456,7 @@ def record(rc: RecordConfig, cfg: MPCConfig, say=print) -> dict:
             raise MPCError(f"--out {rc.out} holds demos recorded with other settings ({', '.join(diff)}); "
                            f"pass another --out (nothing is overwritten)")
         n = arrays["ok"].shape[0]
-        eps = [{k: arrays[k][i] for k in demofile.FIELDS} for i in range(n)]
+        eps = demofile.episodes(arrays)
         secs, tries = list(meta.get("seconds", [])), list(meta.get("tries", []))
         if n >= rc.goals:
             say(f"mpc: {rc.out} already holds {n} demos (>= --goals {rc.goals}): nothing to do")
@@ -475,7 +475,7 @@ def record(rc: RecordConfig, cfg: MPCConfig, say=print) -> dict:
         ok = [e["ok"] > 0.5 for e in eps]
         meta = {**want, "n": len(eps), "success": float(np.mean(ok)), "seconds": secs, "tries": tries,
                 "seconds_per_demo": round(float(np.mean(secs)), 2)}
-        demofile.save(rc.out, {f: np.stack([e[f] for e in eps]) for f in demofile.FIELDS}, meta)
+        demofile.save_episodes(rc.out, eps, meta)
         lo, hi = wilson(sum(ok), len(ok))
         say(f"mpc: demo {i + 1}/{rc.goals}: {s:.1f} s, {k} {'try' if k == 1 else 'tries'}, "
             f"{'met' if ok[-1] else 'missed'}; {sum(ok)} of {len(ok)} met ({sum(ok) / len(ok):.3f}, 95 % "
