@@ -124,18 +124,17 @@ def goal_use(pol, o, g, seed: int = 0) -> float:
 def final_errors(env, pol, episodes: int, seed: int, chunk: int = 1000) -> dict:
     """Success and the last step's errors on ``episodes`` fresh goals: the goals and numbers
     of ``goaljax.expert.success_rate(env, pol, episodes, seed)``."""
-    from goaljax.expert import final_states
+    from goaljax.expert import final_states, per_episode
 
     chunk = min(chunk, episodes)
-    run = jax.jit(lambda k: final_states(env, pol, k, chunk))
-    key, out = jax.random.PRNGKey(seed), []
-    for _ in range(-(-episodes // chunk)):
-        key, k = jax.random.split(key)
-        s = run(k)
+
+    @jax.jit
+    def run(k):
+        s = final_states(env, pol, k, chunk)
         d_pos, d_rot = env.goal_distances(s.achieved_goal, s.desired_goal)
-        out.append(np.stack([np.asarray(s.success), np.asarray(d_pos), np.asarray(d_rot),
-                             np.asarray(s.achieved_goal)[:, 2] < DROPPED_Z], 1))
-    x = np.concatenate(out)[:episodes]
+        return jnp.stack([s.success, d_pos, d_rot, (s.achieved_goal[:, 2] < DROPPED_Z).astype(jnp.float32)], 1)
+
+    x = per_episode(run, episodes, seed, chunk)
     return {"rate": float(x[:, 0].mean()), "position_met": float(np.mean(x[:, 1] < env.distance_threshold)),
             "rotation_met": float(np.mean(x[:, 2] < 0.1)), "median_d_pos_cm": float(np.median(x[:, 1]) * 100),
             "median_d_rot": float(np.median(x[:, 2])), "dropped": float(x[:, 3].mean())}  # DROPPED_Z: below 8 cm, fallen

@@ -202,12 +202,18 @@ def final_states(env, policy: Callable, key, n: int):
     return s
 
 
-def _rate(run: Callable, episodes: int, seed: int, chunk: int) -> float:
+def per_episode(run: Callable, episodes: int, seed: int, chunk: int) -> np.ndarray:
+    """``run(key)`` -> (chunk, ...) per-episode values, over ``episodes`` fresh goals drawn
+    chunk by chunk from ``seed`` (the goals every success measure here uses)."""
     out, key = [], jax.random.PRNGKey(seed)
     for _ in range(-(-episodes // chunk)):
         key, k = jax.random.split(key)
         out.append(np.asarray(run(k)))
-    return float(np.concatenate(out)[:episodes].mean())
+    return np.concatenate(out)[:episodes]
+
+
+def _rate(run: Callable, episodes: int, seed: int, chunk: int) -> float:
+    return float(per_episode(run, episodes, seed, chunk).mean())
 
 
 def success_rate(env, policy: Callable, episodes: int, seed: int = 0, chunk: int = 1000) -> float:
