@@ -21,7 +21,10 @@ QUERY_SCORES = ("raw", "relative")
 # values of them side by side with the seeds (--grid); the algorithms that read them
 BATCHABLE = {"lambda2": ("goal",), "q_filter_eta": ("goal", "ddpg_demo", "goalgail"),
              "query_threshold": ("goal",), "demo_noise_prob": ("goal", "ddpg_demo", "goalgail", "dqfd"),
-             "demo_noise_std": ("goal", "ddpg_demo", "goalgail", "dqfd")}
+             "demo_noise_std": ("goal", "ddpg_demo", "goalgail", "dqfd"),
+             # shapes are sized by the grid's largest value, each member masked to its own
+             "query_budget": ("goal",), "relabel_window": ("goal",)}
+WHOLE = ("query_budget",)  # batchable settings that take whole numbers
 GOAL_SPLITS = ("none", "x")
 
 
@@ -84,7 +87,7 @@ class RunConfig:
     grid: Optional[str] = _f(None, "values of numeric settings run side by side with the seeds in the same program, "
                                    "e.g. 'lambda2=0.3,3;q_filter_eta=0,0.015' (every combination x every seed; "
                                    "metrics rows name them): lambda2, q_filter_eta, query_threshold, "
-                                   "demo_noise_prob, demo_noise_std")
+                                   "demo_noise_prob, demo_noise_std, query_budget, relabel_window")
     devices: str = _f("1", "devices the seeds are sharded over: N or all (num_seeds divisible by N); with "
                            "--num_processes > 1, all (every process's devices); a resume may change it")
     coordinator: Optional[str] = _f(None, "HOST:PORT of process 0, to run one program over several processes "
@@ -439,7 +442,10 @@ def validate(cfg: Config) -> Config:
         if name == "q_filter_eta" and number_or_off(cfg.goal.q_filter_eta, "q_filter_eta") is None:
             raise ConfigError("--grid q_filter_eta=...: the Q-filter is off (--q_filter_eta off); drop one of them")
         for v in values:  # each value as the flag itself would be checked
-            one = dataclasses.replace(cfg.goal, **{name: str(v) if name == "q_filter_eta" else v})
+            if name in WHOLE and v != int(v):
+                raise ConfigError(f"--grid: {name} takes whole numbers, got {v:g}")
+            v = str(v) if name == "q_filter_eta" else int(v) if name in WHOLE else v
+            one = dataclasses.replace(cfg.goal, **{name: v})
             validate_goal(dataclasses.replace(cfg, goal=one))
     return cfg
 

@@ -74,7 +74,7 @@ class DemoTrainer(AroundDDPG):
             if gc.demo_in_batch:
                 aux.update(demo_rows=rows, u_demo=batch.u[rows])
             else:
-                do, dg, du = demo_sample(c.omega, k, gc.demo_batch, self.window)
+                do, dg, du = demo_sample(c.omega, k, gc.demo_batch, self.window, self.member_window(b))
                 aux["demo"] = (*tr.normalize_inputs(b, do, dg), du)
             return aux
 

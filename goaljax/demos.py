@@ -19,7 +19,7 @@ from flax import struct
 
 from goaljax import replay
 from goaljax.config import number_or_off
-from goaljax.trainer import SEED_AXIS, Trainer
+from goaljax.trainer import SEED_AXIS, Trainer, knob
 
 
 @struct.dataclass
@@ -57,11 +57,21 @@ def window_valid(horizon: int, window: int, ok):
     return jnp.where(k == 0, ok, (i + k <= horizon).astype(jnp.float32))
 
 
-def demo_entries(om: DemoBuffer, window: int):
-    """Number of (s, a, g) examples in Ω (each filled demo's valid relabel cells)."""
+def demo_entries(om: DemoBuffer, window: int, member_window=None):
+    """Number of (s, a, g) examples in Ω (each filled demo's valid relabel cells).
+    ``member_window``: a batched grid's N for this member (traced, ≤ ``window``), else None."""
     H = om.data.u.shape[1]
-    cells = jax.vmap(lambda ok: window_valid(H, window, ok).sum())(om.ok)
+    if member_window is None:
+        cells = jax.vmap(lambda ok: window_valid(H, window, ok).sum())(om.ok)
+    else:  # the grid of the largest window, its columns beyond the member's masked off
+        upto = (jnp.arange(window + 1) <= member_window).astype(jnp.float32)
+        cells = jax.vmap(lambda ok: (window_valid(H, window, ok) * upto).sum())(om.ok)
     return jnp.sum(jnp.where(jnp.arange(om.ok.shape[0]) < om.size, cells, 0.0))
+
+
+def window_steps(fraction: float, horizon: int) -> int:
+    """The relabel window N in env steps for ``--relabel_window`` ``fraction`` (at least 1)."""
+    return max(1, int(round(fraction * horizon)))
 
 
 def window_cells(horizon: int, window: int):
@@ -70,24 +80,40 @@ def window_cells(horizon: int, window: int):
                       np.int32).reshape(-1, 2)
 
 
-def demo_sample(om: DemoBuffer, key, batch: int, window: int):
+def demo_sample(om: DemoBuffer, key, batch: int, window: int, member_window=None):
     """``batch`` examples uniformly over Ω's valid relabel cells: (obs, goal, action).
 
     A demo is drawn with probability ∝ its number of cells (ok·H own-goal cells + W
-    window cells), then one of its cells uniformly: an index < ok·H is step i with
-    the demo's own goal, the rest index the static window table (O(1) per sample)."""
+    window cells; by inverse CDF, so Ω's unfilled capacity changes no draw), then one of
+    its cells uniformly: an index < ok·H is step i with the demo's own goal, the rest
+    index the window cells row by row, (0, 1) … (0, N), (1, 1) …: a static table (O(1)
+    per sample), or for a batched grid's traced ``member_window`` (≤ ``window``) the same
+    order from the rows' lengths min(N, H − i) (the same cells for the same index)."""
     H = om.data.u.shape[1]
     cap = om.ok.shape[0]
-    table = jnp.asarray(window_cells(H, window))
     own = om.ok * H  # (cap,) own-goal cells per demo (0 if it missed its goal)
-    n = jnp.where(jnp.arange(cap) < om.size, own + table.shape[0], 0.0)
+    if member_window is None:
+        table = jnp.asarray(window_cells(H, window))
+        n_win = table.shape[0]
+    else:
+        row_len = jnp.clip(H - jnp.arange(H), 0, member_window).astype(jnp.int32)
+        ends = jnp.cumsum(row_len)  # cells in rows 0..i
+        n_win = ends[-1]
+    n = jnp.where(jnp.arange(cap) < om.size, own + n_win, 0.0)
     k_d, k_c = jax.random.split(key)
-    d = jax.random.categorical(k_d, jnp.log(n + 1e-30), shape=(batch,))
+    cdf = jnp.cumsum(n)
+    d = jnp.minimum(jnp.searchsorted(cdf, jax.random.uniform(k_d, (batch,)) * cdf[-1], side="right"),
+                    jnp.maximum(om.size, 1) - 1)
     idx = jnp.minimum(jnp.floor(jax.random.uniform(k_c, (batch,)) * n[d]), n[d] - 1).astype(jnp.int32)
     is_own = idx < own[d]
-    cell = table[jnp.clip(idx - own[d].astype(jnp.int32), 0, table.shape[0] - 1)]
-    i = jnp.where(is_own, idx, cell[:, 0])
-    k = jnp.where(is_own, 0, cell[:, 1])
+    j = jnp.clip(idx - own[d].astype(jnp.int32), 0, n_win - 1)
+    if member_window is None:
+        ci, ck = table[j, 0], table[j, 1]
+    else:
+        ci = jnp.searchsorted(ends, j, side="right")
+        ck = j - (ends[ci] - row_len[ci]) + 1
+    i = jnp.where(is_own, idx, ci)
+    k = jnp.where(is_own, 0, ck)
     g = jnp.where(is_own[:, None], om.data.g[d], om.data.ag[d, jnp.minimum(i + k, H)])
     return om.data.obs[d, i], g, om.data.u[d, i]
 
@@ -136,8 +162,14 @@ class AroundDDPG:
 
     @property
     def window(self) -> int:
-        """Ω's relabel window N in steps (``--relabel_window`` × H, at least 1)."""
-        return max(1, int(round(self.gc.relabel_window * self.base.env.episode_length)))
+        """Ω's relabel window N in steps (``--relabel_window`` × H, at least 1); with the
+        window in a batched grid, the grid's largest (the static bound of the shapes)."""
+        return window_steps(self.gc.relabel_window, self.base.env.episode_length)
+
+    def member_window(self, b):
+        """This member's N in steps when a batched grid varies it (a traced scalar), else
+        None: the static ``window``. ``b``: the DDPG+HER carry (its knobs)."""
+        return knob(b, "window_steps", None)
 
     @property
     def eta(self) -> Optional[float]:

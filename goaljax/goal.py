@@ -185,6 +185,11 @@ class GoalTrainer(AroundDDPG):
         """``--query_score relative``: C is divided by the imitator's mean c on Ω."""
         return self.gc.query_score == "relative" and self.imitator.confidence != "none"
 
+    def member_budget(self, b):
+        """This member's query budget, () int32: a batched grid's value (``budget`` is then
+        the grid's largest, which sizes Ω), else ``budget``. ``b``: the DDPG+HER carry."""
+        return jnp.asarray(knob(b, "query_budget", self.budget), jnp.int32)
+
     # ----- setup -------------------------------------------------------------------
     def init(self, key, knobs=None) -> GoalCarry:
         e = self.base.env
@@ -197,17 +202,19 @@ class GoalTrainer(AroundDDPG):
         owed = jnp.zeros((), jnp.int32)
         if n_seed:  # --demos FILE: Ω starts with them, the imitator owes their epochs
             om = demo_add(om, *self.seed_demos.episodes(), jnp.ones(n_seed, bool))
-            owed = self.owed_for(om, n_seed)
+            owed = self.owed_for(om, n_seed, base)
         prio = jnp.ones((self.cfg.ddpg.buffer_episodes, e.episode_length + 1), jnp.float32)
         recent = recent_init(self.gc.query_window) if self.gc.query_rule in ("recent_quantile", "paced") else None
         pending = jnp.zeros((), jnp.int32) if self.host_queries else None
-        return GoalCarry(base, ip, self.imitator.tx.init(ip), om, prio, jnp.asarray(self.budget, jnp.int32),
-                         owed, recent, pending)
+        return GoalCarry(base, ip, self.imitator.tx.init(ip), om, prio, self.member_budget(base), owed, recent,
+                         pending)
 
-    def owed_for(self, om: DemoBuffer, n_new):
+    def owed_for(self, om: DemoBuffer, n_new, b):
         """Imitator steps owed for ``n_new`` new demos in Ω: ``imitator_epochs`` epochs of
-        Ω (as it is now) each (Sec. 5.1: the imitator is fine-tuned on every new demo)."""
-        per = self.gc.imitator_epochs * jnp.ceil(demo_entries(om, self.window) / self.gc.imitator_batch)
+        Ω (as it is now) each (Sec. 5.1: the imitator is fine-tuned on every new demo).
+        ``b``: the DDPG+HER carry (a batched grid's window)."""
+        per = (self.gc.imitator_epochs
+               * jnp.ceil(demo_entries(om, self.window, self.member_window(b)) / self.gc.imitator_batch))
         return jnp.where(n_new > 0, per.astype(jnp.int32) * n_new, 0)
 
     def answer(self, c: GoalCarry, eps: replay.Episodes, ok, mask) -> GoalCarry:
@@ -216,7 +223,7 @@ class GoalTrainer(AroundDDPG):
         leaves ``pending`` (a declined one is given back to the budget by ``decline``)."""
         n = mask.sum().astype(jnp.int32)
         om = demo_add(c.omega, eps, ok, mask)
-        return c.replace(omega=om, owed=c.owed + self.owed_for(om, n), pending=c.pending - n)
+        return c.replace(omega=om, owed=c.owed + self.owed_for(om, n, c.base), pending=c.pending - n)
 
     def decline(self, c: GoalCarry, n) -> GoalCarry:
         """``n`` host queries declined or unanswered: the budget gets them back."""
@@ -230,7 +237,7 @@ class GoalTrainer(AroundDDPG):
         def one(state, xs):
             ip, opt = state
             k, i = xs
-            o, gg, a = demo_sample(c.omega, k, self.gc.imitator_batch, self.window)
+            o, gg, a = demo_sample(c.omega, k, self.gc.imitator_batch, self.window, self.member_window(b))
             no, ng = self.base.normalize_inputs(b, o, gg)
             loss, grad = jax.value_and_grad(imi.loss)(ip, no, ng, a, jax.random.fold_in(k, 7))
             up, opt2 = imi.tx.update(grad, opt, ip)
@@ -294,7 +301,8 @@ class GoalTrainer(AroundDDPG):
         cf = failed[cand]
         ref = None
         if self.relative:  # the imitator's own examples, scored by the same D networks in the same pass
-            ref = demo_sample(c.omega, jax.random.fold_in(k_conf, 1), OMEGA_REF, self.window)[:2]
+            ref = demo_sample(c.omega, jax.random.fold_in(k_conf, 1), OMEGA_REF, self.window,
+                              self.member_window(c.base))[:2]
         C, c_ref, cross = self.episode_confidence(c, eps.obs[cand], eps.g[cand], k_conf, ref)  # Eq. 3, indicator below
         c_omega = jnp.nan
         if self.relative:  # C in units of the imitator's mean c on Ω's examples
@@ -304,8 +312,8 @@ class GoalTrainer(AroundDDPG):
             C = jnp.where(c.omega.size > 0, C, jnp.inf)  # untrained imitator: query early failures
         finite = cf & jnp.isfinite(C)
         if gc.query_rule == "paced":  # the queries due by the schedule, the most uncertain failures lately
-            rate = self.budget * self.cfg.env.num_envs * H / gc.query_spread
-            due = rate * (c.base.iteration + 1).astype(jnp.float32) - (self.budget - c.budget_left)
+            rate = knob(c.base, "query_rate", self.budget * self.cfg.env.num_envs * H / gc.query_spread)
+            due = rate * (c.base.iteration + 1).astype(jnp.float32) - (self.member_budget(c.base) - c.budget_left)
             thr = paced_threshold(c.recent, due, cf.sum())
         elif c.recent is not None:  # the same meaning for every confidence: the most uncertain (1-q) lately
             thr = recent_threshold(c.recent, gc.query_quantile)
@@ -325,7 +333,7 @@ class GoalTrainer(AroundDDPG):
             s0 = jax.vmap(e.reset_to)(phys, eps.g[ep])
             demo, ok = self.demo_rollout(s0, k_demo, c.base.knobs)
             om = demo_add(c.omega, demo, ok, trigger)
-            owed_new = self.owed_for(om, nq)
+            owed_new = self.owed_for(om, nq, c.base)
         queried_c = jnp.zeros(n_cand, bool).at[order].set(trigger)
         m = {"queries": nq,
              "conf_queried_sum": jnp.sum(jnp.where(queried_c & finite, C, 0.0)),
@@ -428,7 +436,7 @@ class GoalTrainer(AroundDDPG):
         return c, m
 
     def chunk(self, c: GoalCarry):
-        return self.chunk_of(c, lambda c: {"queries_used": self.budget - c.budget_left})
+        return self.chunk_of(c, lambda c: {"queries_used": self.member_budget(c.base) - c.budget_left})
 
 
 def make_goal_trainer(env, base: Trainer, demonstrator: Callable, host_queries: bool = False,

@@ -37,14 +37,15 @@ Instead of a grid, explicit cells (per task), each a table of flags that may set
 and ``[metric] also = ["final_success"]`` adds columns of other metrics to the table.
 
 Grid values of settings that are numbers inside the compiled graph (``config.BATCHABLE``:
-λ2, the Q-filter's η, t_qry, the demo noise ρ and σ, for the algorithms that read them)
-are batched: the cells of a row that differ only in those run as ONE program
-(``goaljax.train --grid``, every value × every seed vmapped; it compiles once), in
-``OUT/cells/<row>__batched=<flags>/``, and its rows are then split into each cell's
-folder, as if the cell had run alone (to float rounding: a vmap of another size changes
-the last bits). Settings that change shapes or code (the relabel window, the query
-budget, the confidence, the algorithm, ...) run as separate programs. ``batch = false``
-runs every cell alone.
+λ2, the Q-filter's η, t_qry, the demo noise ρ and σ, the query budget and GoAL's relabel
+window, for the algorithms that read them) are batched: the cells of a row that differ
+only in those run as ONE program (``goaljax.train --grid``, every value × every seed
+vmapped; it compiles once), in ``OUT/cells/<row>__batched=<flags>/``, and its rows are
+then split into each cell's folder, as if the cell had run alone (to float rounding: a
+vmap of another size changes the last bits). A budget or window in the grid sizes the
+shapes for its largest value and masks each member to its own. Settings that change
+code or the env (the confidence, the query rule, the algorithm, the task, ...) run as
+separate programs. ``batch = false`` runs every cell alone.
 
 ``split_seeds = true`` runs each seed of a cell as its own program, in
 ``OUT/cells/<cell>__seed=<k>/`` (the first seed of every cell, then the second, ...), and merges their rows into the cell's folder once all are
@@ -97,7 +98,7 @@ import typing
 
 from goaljax import rundir
 from goaljax.cli import SECTIONS, field_kind
-from goaljax.config import BATCHABLE, ConfigError
+from goaljax.config import BATCHABLE, WHOLE, ConfigError
 
 KEYS = {"name", "task", "tasks", "algo", "seeds", "seed", "total_env_steps", "flags", "grid", "cells", "metric",
         "paper", "batch", "split_seeds", "reuse"}
@@ -647,7 +648,7 @@ def split_batched(spec: Spec, out: str, step: Step) -> None:
         rundir.write_jsonl(os.path.join(d, "queries.jsonl"), [plain(q) for q in queries if q["seed"] in label])
         one = json.loads(json.dumps(cfg))
         one["run"].update(grid=None, logdir=d)
-        one["goal"].update({k: (str(v) if k == "q_filter_eta" else v) for k, v in want.items()})
+        one["goal"].update({k: (str(v) if k == "q_filter_eta" else int(v) if k in WHOLE else v) for k, v in want.items()})
         one["batched_in"] = step.d
         rundir.write_json(os.path.join(d, "config.json"), one)
         rundir.write_json(os.path.join(d, DONE), {"argv": spec.argv(c, d), "batched_in": step.d})

@@ -298,7 +298,7 @@ def _run(cfg: Config, res: _Open, hook=None) -> int:
     say = (lambda *a: print(*a, file=sys.stderr, flush=True)) if primary else (lambda *a: None)
     env = make(e.task, e.physics, model=e.model, num_threads=e.num_threads)
     members = [(vals, s) for vals in grid_members(cfg) for s in range(r.seed, r.seed + r.num_seeds)]
-    tr = build_trainer(grid_build_config(cfg, members[0][0]), env, host_queries=hook is not None)
+    tr = build_trainer(grid_build_config(cfg, members), env, host_queries=hook is not None)
     goal_algo = needs_demonstrator(r.algo)
     per_iter = e.num_envs * env.episode_length
     n_chunks = math.ceil(math.ceil(r.total_env_steps / per_iter) / r.eval_every)
@@ -310,7 +310,7 @@ def _run(cfg: Config, res: _Open, hook=None) -> int:
     labels = [{} if r.grid is None else {"grid_seed": s, "grid": vals} for vals, s in members]
     n_dev = sharding.device_count(r.devices, len(members))
     keys = sharding.place(jax.numpy.stack([jax.random.PRNGKey(s) for _, s in members]), n_dev)
-    args = (keys,) if r.grid is None else (keys, sharding.place(grid_knobs(cfg, members), n_dev))
+    args = (keys,) if r.grid is None else (keys, sharding.place(grid_knobs(cfg, members, env.episode_length), n_dev))
 
     d = r.logdir
     thr = stop_threshold(r)
@@ -499,26 +499,45 @@ def _run(cfg: Config, res: _Open, hook=None) -> int:
 DEMO_NOISE = ("demo_noise_prob", "demo_noise_std")
 
 
-def grid_build_config(cfg: Config, batched) -> Config:
-    """The config the trainer is built from: with demo noise among the ``batched`` settings
-    the demonstrator is built clean and each member's noise is added from its knobs
-    (demos.demo_rollout)."""
-    if not any(k in DEMO_NOISE for k in batched):
-        return cfg
-    return dataclasses.replace(cfg, goal=dataclasses.replace(cfg.goal, demo_noise_prob=0.0))
+def grid_build_config(cfg: Config, members) -> Config:
+    """The config the trainer is built from, for the batched ``members`` ([(values, seed)]):
+    with demo noise in the grid the demonstrator is built clean and each member's noise is
+    added from its knobs (demos.demo_rollout); a query budget or relabel window in the grid
+    builds the shapes for the grid's largest value (each member masked to its own)."""
+    vals = [v for v, _ in members]
+    goal = {}
+    if any(k in DEMO_NOISE for k in vals[0]):
+        goal["demo_noise_prob"] = 0.0
+    if "query_budget" in vals[0]:
+        goal["query_budget"] = int(max(v["query_budget"] for v in vals))
+    if "relabel_window" in vals[0]:
+        goal["relabel_window"] = max(v["relabel_window"] for v in vals)
+    return dataclasses.replace(cfg, goal=dataclasses.replace(cfg.goal, **goal)) if goal else cfg
 
 
-def grid_knobs(cfg: Config, members) -> dict:
+def grid_knobs(cfg: Config, members, horizon: int) -> dict:
     """Per-member values of the ``--grid`` settings, (members,) float32 each (demo noise: both
-    its probability and its std, the one not in the grid at its configured value)."""
+    its probability and its std, the one not in the grid at its configured value). What the
+    graph derives from them on the host, as an unbatched run derives its constants: the
+    relabel window in steps (``window_steps``) and the paced rule's queries per iteration
+    (``query_rate``)."""
     import jax.numpy as jnp
     import numpy as np
+
+    from goaljax.demos import window_steps
 
     names = list(members[0][0])
     if any(k in DEMO_NOISE for k in names):
         names += [k for k in DEMO_NOISE if k not in names]
     value = lambda vals, k: vals[k] if k in vals else float(getattr(cfg.goal, k))
-    return {k: jnp.asarray(np.asarray([value(v, k) for v, _ in members], np.float32)) for k in names}
+    per = {k: [value(v, k) for v, _ in members] for k in names}
+    if "relabel_window" in per:
+        per["window_steps"] = [window_steps(x, horizon) for x in per.pop("relabel_window")]
+    if "query_budget" in per:
+        g = cfg.goal
+        per["query_rate"] = [int(b) * cfg.env.num_envs * horizon / g.query_spread if g.query_spread else 0.0
+                             for b in per["query_budget"]]
+    return {k: jnp.asarray(np.asarray(v, np.float32)) for k, v in per.items()}
 
 
 def fault_text(chunk: int, faults, episodes: int, d: str) -> str:

@@ -96,6 +96,36 @@ def test_demo_sample_covers_exactly_the_window(ok):
     assert counts.min() > 0.8 * 22000 / len(want) and counts.max() < 1.2 * 22000 / len(want)  # uniform
 
 
+def _two_demos(cap, H=5):
+    d = _demo(H)
+    two = jax.tree.map(lambda x: jnp.concatenate([x, x + 1]), d)
+    return dm.demo_add(dm.demo_init(cap, H, 2, 1, 1), two, jnp.asarray([1.0, 0.0]), jnp.asarray([True, True]))
+
+
+def test_demo_sample_with_a_batched_window_draws_what_the_static_window_draws():
+    """A batched grid's window (traced, under the grid's largest as the static bound)
+    picks the same cells for the same key as a program built for that window alone."""
+    H, big = 5, 4
+    om = _two_demos(3, H)
+    key = jax.random.PRNGKey(3)
+    traced = jax.jit(lambda w: dm.demo_sample(om, key, 512, big, w))
+    for n in range(1, big + 1):
+        alone = dm.demo_sample(om, key, 512, n)
+        for x, y in zip(alone, traced(jnp.float32(n))):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        assert float(dm.demo_entries(om, big, jnp.float32(n))) == float(dm.demo_entries(om, n))
+
+
+def test_demo_sample_does_not_depend_on_unfilled_capacity():
+    """Ω sized for a batched grid's largest budget draws what a smaller Ω with the same
+    demos draws (so a budget can be batched)."""
+    key = jax.random.PRNGKey(1)
+    a, b = (dm.demo_sample(_two_demos(cap), key, 256, 2) for cap in (2, 9))
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert {int(x) for x in np.asarray(a[2])[:, 0]} >= {10, 11}  # both demos are drawn
+
+
 def test_demo_add_masked_and_capped():
     om = dm.demo_init(2, 4, 2, 1, 1)
     d = _demo()

@@ -115,6 +115,39 @@ def test_goal_resume_equals_uninterrupted_run(tmp_path, capsys):
     assert len(qa) == 3 and qa == rows(b, "queries.jsonl")
 
 
+@pytest.mark.timeout(900)
+def test_a_batched_budget_and_window_give_the_member_run_alone(tmp_path, capsys):
+    """--grid over the query budget and the relabel window (shapes sized for the grid's
+    largest, each member masked to its own), under the paced rule, which reads the budget:
+    the member with the smallest of both has the metrics and queries of its settings run
+    alone (to float rounding), and each member spends its own budget."""
+    base = GOAL_SMALL[:-2] + ["--query_rule", "paced", "--max_queries_per_iter", "3", "--total_env_steps", "1600"]
+    g, a = str(tmp_path / "g"), str(tmp_path / "a")
+    assert run_cli(base + ["--grid", "query_budget=2,6;relabel_window=0.25,1.0", "--logdir", g], capsys)[0] == 0
+    assert run_cli(base + ["--query_budget", "2", "--relabel_window", "0.25", "--logdir", a], capsys)[0] == 0
+    rows = lambda d, f="metrics.jsonl": [json.loads(ln) for ln in open(os.path.join(d, f))]
+    small = {"query_budget": 2.0, "relabel_window": 0.25}
+    mine, alone = [r for r in rows(g) if r["grid"] == small], rows(a)
+    assert len(mine) == len(alone) == 2
+    for x, y in zip(mine, alone):
+        for k, v in y.items():
+            if k in ("wall_s", "seed"):
+                continue
+            if isinstance(v, float) and k not in ("success_rate", "train_success"):
+                assert x[k] == pytest.approx(v, rel=1e-3, abs=1e-6), k
+            else:
+                assert x[k] == v, k
+    q = [r for r in rows(g, "queries.jsonl") if r["seed"] == mine[0]["seed"]]
+    assert [r["env_steps"] for r in q] == [r["env_steps"] for r in rows(a, "queries.jsonl")]
+    last = {json.dumps(r["grid"], sort_keys=True): r for r in rows(g)[-4:]}
+    used = {k: r["queries_used"] for k, r in last.items()}
+    assert all(u <= json.loads(k)["query_budget"] for k, u in used.items()) and max(used.values()) > 2
+    owed = lambda w: [r["imitator_loss"] for r in rows(g) if r["grid"] == {"query_budget": 6.0, "relabel_window": w}]
+    assert owed(0.25) != owed(1.0)  # the window acted
+    cfg = json.load(open(os.path.join(g, "config.json")))
+    assert cfg["run"]["grid"] == "query_budget=2,6;relabel_window=0.25,1.0"
+
+
 @pytest.mark.timeout(600)
 def test_num_seeds_run_in_one_program(tmp_path, capsys):
     d = str(tmp_path / "s")
@@ -227,8 +260,11 @@ def test_plot_summary_steps_to_threshold(tmp_path, capsys):
     (["--algo", "goalgail", "--gail_reward_clip", "-1"], "--gail_reward_clip must be a number >= 0 or 'off'"),
     (["--algo", "goalgail", "--no-demo_in_batch"], "--no-demo_in_batch is ddpg_demo's option"),
     (["--algo", "dqfd", "--nstep", "0"], "--nstep must be positive, got 0"),
-    (["--grid", "query_budget=5,10"], "--grid: query_budget cannot be batched (it is not a number read only inside "
-     "the compiled graph); batchable: lambda2, q_filter_eta, query_threshold, demo_noise_prob, demo_noise_std"),
+    (["--grid", "imitator_epochs=5,10"], "--grid: imitator_epochs cannot be batched (it is not a number read only "
+     "inside the compiled graph); batchable: lambda2, q_filter_eta, query_threshold, demo_noise_prob, "
+     "demo_noise_std, query_budget, relabel_window"),
+    (["--grid", "query_budget=5,7.5"], "--grid: query_budget takes whole numbers, got 7.5"),
+    (["--grid", "relabel_window=0.5,1.5"], "--relabel_window must be in (0, 1] (a fraction of H), got 1.5"),
     (["--grid", "lambda2"], "--grid must be FLAG=V1,V2[;FLAG=...], got 'lambda2'"),
     (["--grid", "lambda2=a,b"], "--grid: lambda2 takes numbers, got 'a,b'"),
     (["--grid", "lambda2=1,2", "--algo", "her"], "--grid: lambda2 is not used by --algo her (used by: goal)"),
