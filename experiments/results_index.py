@@ -90,6 +90,7 @@ def main() -> None:
             "`hand_mpc_demos/` (the MPC demonstrator's demo files and their logs: `python -m goaljax.mpc`),",
             "`hand_bc_expert/` (a network cloned from those demos: `python -m experiments.hand_bc_expert`),",
             "`hand_dagger/` (the planner taking over from states that clone reaches: `python -m experiments.hand_dagger`),",
+            "`hand_mpc_library/` (the planner with met demos among its samples: `python -m experiments.hand_mpc_library`),",
             "`*_breakdown.md` and `hand_reach_reachability.md` (expert analyses, docs/experts.md).", ""]
     open(os.path.join(ROOT, "README.md"), "w").write("\n".join(out))
 

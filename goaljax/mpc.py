@@ -213,6 +213,11 @@ class Planner:
         j[:, -1] *= end if end is not None else c.terminal
         return j.sum(-1)
 
+    def candidates(self, t_env: int, k: int):
+        """(L, k, nu) plans to roll out beside the nominal at env step ``t_env`` (L < samples;
+        they replace random samples 1..L), or None: random samples only."""
+        return None
+
     def plan_once(self, row, goal, rng, start: int = 0):
         """The episode from env step ``start`` (its state ``row``) toward ``goal``: ((H - start,
         nu) float32 actions, met at the episode's last step)."""
@@ -237,6 +242,9 @@ class Planner:
             noise = self.noise(rng, k)
             noise[0] = 0.0
             knots = np.clip(nominal[None] + noise, -1.0, 1.0)
+            extra = self.candidates(t_env, k)
+            if extra is not None:  # fixed candidates beside the nominal, in place of random samples
+                knots[1 : 1 + len(extra)] = extra[: c.samples - 1]
             u = self.expand(knots)  # (S, horizon, nu)
             exact = t_env >= H - c.exact_last  # the end game on the env's own model
             pm, sub, datas = (m, self.env.n_substeps, self.exact_datas) if exact else \

@@ -82,6 +82,30 @@ def test_executed_plan_is_the_envs_own_episode(block):
     assert not np.allclose(ep["u"], 0.0)  # it planned something
 
 
+def test_fixed_candidates_are_rolled_out_beside_the_nominal(block):
+    """A planner's ``candidates`` replace random samples 1..L with the plans it returns,
+    over the window being planned; the other samples stay random."""
+    import jax
+
+    seen = []
+
+    class Spy(mpc.Planner):
+        def candidates(self, t_env, k):
+            return np.full((1, k, self.nu), 0.5) if t_env % 2 else None
+
+    p = Spy(block, dataclasses.replace(TINY, samples=4))
+    roll = p.runner.rollout
+    p.runner = type("R", (), {"rollout": lambda _, *a, **kw: (seen.append(np.array(a[3])), roll(*a, **kw))[1]})()
+    s0 = jax.jit(block.reset)(jax.random.PRNGKey(3))
+    row = block.backend.to_state_row(s0.physics)
+    p.plan_once(row, np.asarray(s0.desired_goal, np.float64), np.random.default_rng(0), start=96)
+    assert len(seen) == 4 and [c.shape[:2] for c in seen] == [(4, 2 * p.plan_sub)] * 3 + [(4, p.plan_sub)]
+    for t, ctrl in zip(range(96, 100), seen):
+        fixed = np.allclose(ctrl[1], p.ctrl(np.full(p.nu, 0.5)))
+        assert fixed == bool(t % 2)  # sample 1 is the candidate at odd steps, a random sample otherwise
+        assert not np.allclose(ctrl[2], ctrl[1]) and not np.allclose(ctrl[3], ctrl[1])
+
+
 @pytest.mark.timeout(300)
 def test_the_shipped_block_demos_are_what_the_planner_plans(block):
     """The committed hand_block demo file of the library defaults (400 demos, knotted
