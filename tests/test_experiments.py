@@ -372,3 +372,24 @@ def test_hand_dagger_episodes_are_the_clone_then_the_planner(tmp_path, native_en
     with pytest.raises(SystemExit, match="no t0") as e:
         bc_main([plain, "--task", "hand_block", "--more", plain])
     assert "\n" not in str(e.value)
+
+
+def test_hand_mpc_library_picks_the_demos_nearest_in_the_motion_asked():
+    """The asked motion is the goal's offset from the object's start and the rotation from
+    the start's orientation to the goal's (q and -q alike); nearest by 1 cm + 0.1 rad."""
+    from experiments.hand_mpc_library import motion, nearest
+
+    turn = lambda a: np.array([np.cos(a / 2), 0.0, 0.0, np.sin(a / 2)])  # about z
+    start = np.concatenate([[1.0, 0.9, 0.2], turn(0.5)])
+    goal = np.concatenate([[1.0, 0.87, 0.23], turn(1.5)])  # 3 cm along -y and 3 cm up, a 1 rad turn
+    off, rot = motion(start[None], goal[None])
+    np.testing.assert_allclose(off[0], [0.0, -0.03, 0.03], atol=1e-12)
+    np.testing.assert_allclose(rot[0], turn(1.0), atol=1e-12)
+    lib_start = np.stack([np.concatenate([[1.0, 0.9, 0.2], turn(0.0)])] * 4)
+    lib_goal = np.stack([
+        np.concatenate([[1.0, 0.90, 0.20], turn(1.0)]),  # the same turn, no offset: 4.2 units off
+        np.concatenate([[1.0, 0.87, 0.23], turn(1.0)]),  # the very motion
+        np.concatenate([[1.0, 0.87, 0.23], -turn(1.1)]),  # -q of a 1.1 rad turn: 0.1 rad off, 1 unit
+        np.concatenate([[1.0, 0.87, 0.23], turn(3.0)]),  # 2 rad off: 20 units
+    ])
+    assert nearest(start, goal, lib_start, lib_goal, 4).tolist() == [1, 2, 0, 3]
