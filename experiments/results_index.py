@@ -91,6 +91,7 @@ def main() -> None:
             "`hand_bc_expert/` (a network cloned from those demos: `python -m experiments.hand_bc_expert`),",
             "`hand_dagger/` (the planner taking over from states that clone reaches: `python -m experiments.hand_dagger`),",
             "`hand_mpc_library/` (the planner with met demos among its samples: `python -m experiments.hand_mpc_library`),",
+            "`hand_mpc_mjx/` (the planner's demos replayed on MJX: `python -m experiments.hand_mpc_mjx`),",
             "`*_breakdown.md` and `hand_reach_reachability.md` (expert analyses, docs/experts.md).", ""]
     open(os.path.join(ROOT, "README.md"), "w").write("\n".join(out))
 

@@ -367,13 +367,31 @@ def run_planner(logdir: str, threads: int = 1, say=None) -> MPCConfig:
     return cfg
 
 
+def planning_env(env):
+    """(the env a query's demo is planned and recorded on, physics state of ``env`` -> its
+    state there). On native physics, ``env`` itself. On MJX, a native env of the same task
+    and model: the planner's own episode on MuJoCo C is the demo that enters Ω, because an
+    MJX replay of its actions, open loop, drifts off (on 40 hand_block goals planned on the
+    pruned model, 12 met on MuJoCo C and 4 of those on MJX; experiments/hand_mpc_mjx.py)."""
+    import jax
+
+    if env.physics == "native":
+        return env, lambda p: jax.tree.map(jax.numpy.asarray, p)
+    from goaljax.envs import make
+
+    twin = make(env.name, "native", model=env.model, num_threads=1,
+                rotation_symmetric=getattr(env, "rotation_symmetric", False))
+    return twin, lambda p: twin.backend.from_state_row(env.backend.to_state_row(p))
+
+
 class QueryPlanner(HostAnswers):
     """goaljax.train's hook for ``--expert mpc``: GoAL's queries trigger inside the graph as
     usual, but their demos are planned here, at the chunk's end, from each query's initial
     physics state and goal (the host-query path goaljax.teach uses: the query's place in
     the budget is reserved until its demo enters Ω through ``GoalTrainer.answer``, before
     the chunk's checkpoint is written). So a demo enters Ω at the end of the chunk it was
-    asked in, not in the same iteration as with an in-graph expert. Each query is a line of
+    asked in, not in the same iteration as with an in-graph expert. On MJX the demo is
+    planned and recorded on MuJoCo C with the same model (``planning_env``). Each query is a line of
     the run's queries.jsonl (answered_by "mpc", its seconds and whether it met its goal);
     its samples are drawn from (seed, iteration, slot): a resumed run plans the same."""
 
@@ -388,9 +406,10 @@ class QueryPlanner(HostAnswers):
         import jax
 
         carry = super().start(tr, env, carry, seeds, per_iter)
-        self.planner = Planner(env, self.cfg)
-        self.replay = replayer(env)
-        self.reset_to = jax.jit(env.reset_to)
+        twin, self.carry_over = planning_env(env)
+        self.planner = Planner(twin, self.cfg)
+        self.replay = replayer(twin)
+        self.reset_to = jax.jit(twin.reset_to)
         c = self.cfg
         noise = f"{c.noise_knots} knots" if c.noise_knots else "every step"
         self.say(f"queries: planned by the MPC demonstrator at each chunk's end ({c.samples} samples x {c.horizon} "
@@ -405,7 +424,7 @@ class QueryPlanner(HostAnswers):
         for (_, _, j), kw in new_queries(m, self.seeds, ci, self.eval_every, self.per_iter):
             self.asked += 1
             q = Query(id=self.asked, **kw)
-            s0 = self.reset_to(jax.tree.map(jax.numpy.asarray, q.physics), jax.numpy.asarray(q.goal))
+            s0 = self.reset_to(self.carry_over(q.physics), jax.numpy.asarray(q.goal))
             ep, secs, _ = demo_from(self.planner, self.replay, s0, np.random.default_rng([q.seed, q.iteration, j]))
             answers.append((q, ep, "mpc", secs))
             self.say(f"{fresh_line()}mpc: seed {q.seed}, query at iteration {q.iteration}: planned in {secs:.1f} s, "

@@ -184,6 +184,27 @@ def test_a_file_older_than_a_setting_continues_only_at_the_settings_old_value(tm
     assert set(mpc.PREDATES) <= set(dataclasses.asdict(TINY))
 
 
+@pytest.mark.timeout(600)
+def test_queries_of_an_mjx_run_are_planned_and_recorded_on_mujoco_c(block):
+    """On MJX the planner's env is a native twin with the same task and model, and a
+    query's MJX start state carries over to it: the same observation to float32."""
+    import jax
+
+    from goaljax.envs import make
+
+    assert mpc.planning_env(block)[0] is block
+    mj = make("hand_block", "mjx", model="pruned")
+    twin, carry_over = mpc.planning_env(mj)
+    assert (twin.name, twin.physics, twin.model) == ("hand_block", "native", "pruned")
+    nat = make("hand_block", "native", model="pruned", num_threads=1)
+    s = jax.jit(nat.reset)(jax.random.PRNGKey(4))
+    sm = jax.jit(mj.reset_to)(mj.backend.from_state_row(np.asarray(nat.backend.to_state_row(s.physics))),
+                              s.desired_goal)
+    back = jax.jit(twin.reset_to)(carry_over(jax.tree.map(np.asarray, sm.physics)), sm.desired_goal)
+    np.testing.assert_allclose(np.asarray(back.obs), np.asarray(s.obs), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(back.achieved_goal), np.asarray(s.achieved_goal), atol=1e-6)
+
+
 def test_cli_errors_before_any_planning(capsys):
     assert mpc.main(["--task", "hand_reach", "--out", "x.npz"]) == 2
     assert "hand_block, hand_egg, hand_pen" in capsys.readouterr().err
