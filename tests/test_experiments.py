@@ -393,3 +393,13 @@ def test_hand_mpc_library_picks_the_demos_nearest_in_the_motion_asked():
         np.concatenate([[1.0, 0.87, 0.23], turn(3.0)]),  # 2 rad off: 20 units
     ])
     assert nearest(start, goal, lib_start, lib_goal, 4).tolist() == [1, 2, 0, 3]
+
+
+def test_hand_mpc_mjx_refuses_a_file_not_planned_on_the_pruned_model():
+    import os
+
+    from experiments.hand_mpc_mjx import main
+
+    ref = os.path.join(os.path.dirname(__file__), "..", "experiments", "results", "hand_mpc_demos", "hand_block.npz")
+    with pytest.raises(SystemExit, match="not a goaljax.mpc file planned on the pruned model"):
+        main([ref, "--task", "hand_block"])
