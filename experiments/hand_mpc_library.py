@@ -25,7 +25,6 @@ import argparse
 import json
 import os
 import sys
-import time
 
 import numpy as np
 
@@ -67,12 +66,6 @@ class LibraryPlanner(mpc.Planner):
         return self.library[:, t_env : t_env + k].astype(np.float64)
 
 
-def planner_config(meta: dict) -> mpc.MPCConfig:
-    """The planner that recorded a demo file (settings newer than the file at their PREDATES values)."""
-    have = dict(meta["planner"])
-    return mpc.MPCConfig(**{**mpc.PREDATES, **have, "threads": 1})
-
-
 def parse_goals(spec: str, n: int) -> range:
     a, _, b = spec.partition(":")
     lo, hi = int(a or 0), int(b) if b else n
@@ -103,7 +96,7 @@ def main(argv=None) -> int:
     goals = parse_goals(a.goals, arrays["ok"].shape[0])
     ok_file = arrays["ok"] > 0.5
     ag0, g, u = arrays["ag"][:, 0].astype(np.float64), arrays["g"].astype(np.float64), arrays["u"]
-    planner = LibraryPlanner(env, planner_config(meta), meta["seed"])
+    planner = LibraryPlanner(env, mpc.recorded(meta["planner"]), meta["seed"])
     replay = mpc.replayer(env)
     reset = jax.jit(env.reset)
     base = jax.random.PRNGKey(meta["seed"])

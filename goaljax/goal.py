@@ -167,6 +167,11 @@ def lambda2_at(gc, episodes, lambda2=None):
     return lam * gc.lambda2_decay ** (episodes // gc.lambda2_every).astype(jnp.float32)
 
 
+def paced_rate(budget: int, num_envs: int, horizon: int, spread: int) -> float:
+    """The paced rule's queries due per iteration: the budget over ``spread`` env steps."""
+    return budget * num_envs * horizon / spread
+
+
 @dataclasses.dataclass(frozen=True)
 class GoalTrainer(AroundDDPG):
     """GoAL around the DDPG+HER ``Trainer`` (same init/chunk interface)."""
@@ -312,7 +317,7 @@ class GoalTrainer(AroundDDPG):
             C = jnp.where(c.omega.size > 0, C, jnp.inf)  # untrained imitator: query early failures
         finite = cf & jnp.isfinite(C)
         if gc.query_rule == "paced":  # the queries due by the schedule, the most uncertain failures lately
-            rate = knob(c.base, "query_rate", self.budget * self.cfg.env.num_envs * H / gc.query_spread)
+            rate = knob(c.base, "query_rate", paced_rate(self.budget, self.cfg.env.num_envs, H, gc.query_spread))
             due = rate * (c.base.iteration + 1).astype(jnp.float32) - (self.member_budget(c.base) - c.budget_left)
             thr = paced_threshold(c.recent, due, cf.sum())
         elif c.recent is not None:  # the same meaning for every confidence: the most uncertain (1-q) lately

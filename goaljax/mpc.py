@@ -337,6 +337,12 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
 RUN_FILE = "mpc.json"  # the planner settings a run's queries are planned with
 
 
+def recorded(planner: dict, threads: int = 1) -> MPCConfig:
+    """The planner of recorded settings (a demo file's or a run's): a setting newer than the
+    record at its PREDATES value."""
+    return MPCConfig(**{**PREDATES, **planner, "threads": threads})
+
+
 def run_planner(logdir: str, threads: int = 1, say=None) -> MPCConfig:
     """The planner of the run in ``logdir``: the settings in its mpc.json; for a run with
     checkpoints but no mpc.json (begun before runs recorded it) the defaults with the
@@ -351,7 +357,7 @@ def run_planner(logdir: str, threads: int = 1, say=None) -> MPCConfig:
         unknown = sorted(set(have) - names)
         if unknown:
             raise MPCError(f"{path} names planner settings this goaljax does not know ({', '.join(unknown)})")
-        cfg = MPCConfig(**{**PREDATES, **have, "threads": threads})
+        cfg = recorded(have, threads)
         how = "as the run recorded"
     elif rundir.latest_checkpoint(logdir) is not None:
         cfg = MPCConfig(**{**PREDATES, "threads": threads})

@@ -525,6 +525,7 @@ def grid_knobs(cfg: Config, members, horizon: int) -> dict:
     import numpy as np
 
     from goaljax.demos import window_steps
+    from goaljax.goal import paced_rate
 
     names = list(members[0][0])
     if any(k in DEMO_NOISE for k in names):
@@ -535,7 +536,7 @@ def grid_knobs(cfg: Config, members, horizon: int) -> dict:
         per["window_steps"] = [window_steps(x, horizon) for x in per.pop("relabel_window")]
     if "query_budget" in per:
         g = cfg.goal
-        per["query_rate"] = [int(b) * cfg.env.num_envs * horizon / g.query_spread if g.query_spread else 0.0
+        per["query_rate"] = [paced_rate(int(b), cfg.env.num_envs, horizon, g.query_spread) if g.query_spread else 0.0
                              for b in per["query_budget"]]
     return {k: jnp.asarray(np.asarray(v, np.float32)) for k, v in per.items()}
 
