@@ -45,7 +45,9 @@ then split into each cell's folder, as if the cell had run alone (to float round
 vmap of another size changes the last bits). A budget or window in the grid sizes the
 shapes for its largest value and masks each member to its own. Settings that change
 code or the env (the confidence, the query rule, the algorithm, the task, ...) run as
-separate programs. ``batch = false`` runs every cell alone.
+separate programs. [[cells]] batch the same way: cells that set the same flags to the
+same values but for such numbers (the paper's Table 4: each method at ρ = 0.05, 0.1, 0.2)
+are one program. ``batch = false`` runs every cell alone.
 
 ``split_seeds = true`` runs each seed of a cell as its own program, in
 ``OUT/cells/<cell>__seed=<k>/`` (the first seed of every cell, then the second, ...), and merges their rows into the cell's folder once all are
@@ -189,17 +191,28 @@ class Spec:
     reuse: dict = dataclasses.field(default_factory=dict)  # cell key -> a finished run folder standing in for it
 
     def batched_flags(self) -> list[str]:
-        """The grid's flags whose numeric values one program runs side by side (none for [[cells]])."""
-        if not self.batch or self.explicit or self.split_seeds:
+        """The flags whose numeric values one program runs side by side: a grid's flags with
+        more than one number among their values, or those that [[cells]] set to more than
+        one number (none when ``batch`` is off or seeds are split)."""
+        if not self.batch or self.split_seeds:
             return []
+        if self.explicit:
+            nums: dict = {}
+            for c in self.explicit:
+                for k, v in c:
+                    if k in BATCHABLE and is_number(v):
+                        nums.setdefault(k, set()).add(float(v))
+            return [k for k, vs in nums.items() if len(vs) > 1]
         return [k for k in self.grid if k in BATCHABLE and (self.algo or "goal") in BATCHABLE[k]
                 and sum(is_number(v) for v in self.grid[k]) > 1]
 
     def batched_values(self, cell: Cell) -> dict:
         """The cell's values a batched program takes side by side (as floats, the way its
-        metrics rows name them); a value such as ``off`` is not one of them."""
+        metrics rows name them); a value such as ``off``, or a flag its algorithm does not
+        read in the graph, is not one of them."""
         bf = self.batched_flags()
-        return {k: float(v) for k, v in cell.values if k in bf and is_number(v)}
+        algo = dict(cell.values).get("algo", self.algo) or "goal"
+        return {k: float(v) for k, v in cell.values if k in bf and is_number(v) and algo in BATCHABLE[k]}
 
     def common(self, cell: Cell) -> Cell:
         """The cell without its batched values: what the cells of its program share."""
@@ -207,13 +220,13 @@ class Spec:
         return Cell(cell.task, tuple((k, v) for k, v in cell.values if k not in b))
 
     def groups(self) -> list[tuple[str, list[Cell]]]:
-        """(folder, cells) per program: a row's cells that differ only in batched values share one."""
+        """(folder, cells) per program: a row's cells that differ only in batched values (the
+        same flags batched in each) share one."""
         rows: dict = {}
         for c in self.cells():
-            rows.setdefault(self.common(c), []).append(c)
+            rows.setdefault((self.common(c), tuple(self.batched_values(c))), []).append(c)
         out = []
-        for common, cells in rows.items():
-            names = list(self.batched_values(cells[0]))
+        for (common, names), cells in rows.items():
             if len(cells) == 1 or not names:
                 out.extend((c.folder, [c]) for c in cells)
             else:

@@ -202,6 +202,34 @@ def test_a_batched_grid_gives_the_cells_run_one_by_one(tmp_path, capsys):
     assert "2 cells (2 done, 0 to run)" in capsys.readouterr().err
 
 
+@pytest.mark.timeout(60)
+def test_explicit_cells_that_differ_only_in_a_batchable_number_share_a_program(tmp_path, capsys):
+    """[[cells]] batch as a grid's row does: the same flags but for a number the graph reads
+    (Table 4's rho per method) make one program; a cell whose algorithm does not read the
+    number, or that does not set it, or sets it to a non-number, runs alone."""
+    cells = "".join(f"[[cells]]\nalgo = \"{a}\"\n{extra}" for a, extra in [
+        ("ddpg_demo", "demo_noise_prob = 0.05\n"), ("ddpg_demo", "demo_noise_prob = 0.2\n"),
+        ("goal", "confidence = \"quantile\"\ndemo_noise_prob = 0.05\n"),
+        ("goal", "confidence = \"quantile\"\ndemo_noise_prob = 0.2\n"),
+        ("goal", "confidence = \"quantile\"\n"),  # no rho: the same flags but one, alone
+        ("goal", "confidence = \"quantile\"\nq_filter_eta = \"0.1\"\n"),
+        ("goal", "confidence = \"quantile\"\nq_filter_eta = \"off\"\n"),
+        ("her", "lambda2 = 1.0\n"), ("her", "lambda2 = 2.0\n")])  # DDPG+HER reads no lambda2
+    spec = sweep.load_spec(write(tmp_path, BASE.replace('algo = "her"\n', "") + cells))
+    groups = {f: [c.label for c in cs] for f, cs in spec.groups()}
+    assert groups["point2d__algo=ddpg_demo__batched=demo_noise_prob"] == [
+        "algo=ddpg_demo, demo_noise_prob=0.05", "algo=ddpg_demo, demo_noise_prob=0.2"]
+    assert groups["point2d__algo=goal__confidence=quantile__batched=demo_noise_prob"] == [
+        "algo=goal, confidence=quantile, demo_noise_prob=0.05", "algo=goal, confidence=quantile, demo_noise_prob=0.2"]
+    assert sum(len(v) for v in groups.values()) == 9 and len(groups) == 7  # the other five alone
+    assert all(len(v) == 1 for f, v in groups.items() if "batched" not in f)
+    argv = spec.group_argv(spec.groups()[0][1], "d")
+    assert argv[argv.index("--grid") + 1] == "demo_noise_prob=0.05,0.2" and "--demo_noise_prob" not in argv
+    assert argv[argv.index("--algo") + 1] == "ddpg_demo"
+    off = sweep.load_spec(write(tmp_path, "batch = false\n" + BASE.replace('algo = "her"\n', "") + cells, "off.toml"))
+    assert len(off.groups()) == 9
+
+
 @pytest.mark.timeout(600)
 def test_split_seeds_run_one_program_per_seed_and_merge_as_one(tmp_path, capsys):
     """split_seeds: each seed its own program (its own folder, resumable alone); once all are
