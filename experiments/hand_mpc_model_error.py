@@ -41,8 +41,7 @@ def main(argv=None) -> None:
         U, ag = np.asarray(z["u"]), np.asarray(z["ag"])
         meta = json.loads(str(z["meta"]))
     env = make(meta["task"], "native", model=meta["model"], num_threads=1)
-    known = {f for f in mpc.MPCConfig.__dataclass_fields__}
-    cfg = mpc.MPCConfig(**{k: v for k, v in meta["planner"].items() if k in known})
+    cfg = mpc.recorded(meta["planner"])  # the planner as the file was planned
     planner = mpc.Planner(env, cfg)
     m, pm, oq, sub, H = planner.m, planner.plan_m, planner.obj_q, planner.plan_sub, env.episode_length
     starts = [int(t) for t in a.at.split(",")]
