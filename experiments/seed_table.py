@@ -7,7 +7,9 @@ used and the env steps of the last one, the demos that missed their goal, and ho
 more uncertain the queried failures were than those scored and passed over (the median,
 over the evaluations whose chunk queried, of ``conf_queried / conf_not_queried``). Values
 per seed are joined by " / " in seed order, then the mean ± SD (population SD, as the
-sweep's tables) where every seed has one.
+sweep's tables) where every seed has one. ``--lifted Z`` adds the share of each seed's
+queried goals whose height is above Z (fetch_pick_place lifts half of its goals off the
+table, whose goals lie at z = 0.42489: ``--lifted 0.435``).
 
     python -m experiments.seed_table experiments/results/sweeps/paced_fetch_push --at 304000 --to 0.5 0.8
 """
@@ -70,25 +72,27 @@ def c_ratios(run: str) -> dict:
     return out
 
 
-def seed_stats(rows, qs, at: int | None, tos: list[float], ratios=()) -> dict:
-    """One seed's numbers from its [(env_steps, success, queries_used)], query rows and C ratios."""
+def seed_stats(rows, qs, at: int | None, tos: list[float], ratios=(), lifted: float | None = None) -> dict:
+    """One seed's numbers from its [(env_steps, success, queries_used)], query rows and C
+    ratios; ``lifted``: also the share of its queried goals above that height."""
     ys = [y for _, y, _ in rows]
     at_y = next((y for s, y, _ in rows if s >= at), None) if at is not None else None
     return {"final": ys[-1], "last3": sum(ys[-3:]) / len(ys[-3:]), "at": at_y,
             "to": [first_reach(rows, t) for t in tos], "queries": len(qs),
             "last_query": max((q["env_steps"] for q in qs), default=None),
             "missed": sum(1 for q in qs if q.get("demo_success") is False), "env_steps": rows[-1][0],
-            "c_ratio": statistics.median(ratios) if ratios else None}
+            "c_ratio": statistics.median(ratios) if ratios else None,
+            "lifted": (sum(q["goal"][2] > lifted for q in qs) / len(qs)) if lifted is not None and qs else None}
 
 
-def cell_stats(runs, at, tos) -> list[tuple]:
+def cell_stats(runs, at, tos, lifted=None) -> list[tuple]:
     """[(seed, stats)] of a cell, in seed order."""
     out = []
     for _, r in runs:
         qs, cr = queries(r), c_ratios(r)
         for seed, rows in load_records(r).items():
             if rows:
-                out.append((seed, seed_stats(rows, qs.get(seed, []), at, tos, cr.get(seed, ()))))
+                out.append((seed, seed_stats(rows, qs.get(seed, []), at, tos, cr.get(seed, ()), lifted)))
     return sorted(out, key=lambda x: x[0])
 
 
@@ -102,15 +106,16 @@ def joined(vals, fmt) -> str:
     return s
 
 
-def table(cells: dict, at, tos) -> str:
+def table(cells: dict, at, tos, lifted=None) -> str:
     pct = lambda v: f"{v:.2f}"
     steps = lambda v: f"{v:,.0f}"
     head = ["cell", "seeds", "final success", "mean of last 3"] + ([f"at {at:,}"] if at is not None else []) \
         + [f"env steps to {t:g}" for t in tos] + ["queries used", "last query at", "demos missed",
-                                                  "C queried / not (median)"]
+                                                  "C queried / not (median)"] \
+        + ([f"queried goals above z = {lifted:g}"] if lifted is not None else [])
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for cell, runs in sorted(cells.items()):
-        st = cell_stats(runs, at, tos)
+        st = cell_stats(runs, at, tos, lifted)
         if not st:
             continue
         col = lambda f: [f(s) for _, s in st]
@@ -122,6 +127,8 @@ def table(cells: dict, at, tos) -> str:
         row += [" / ".join(str(s["queries"]) for _, s in st),
                 " / ".join("—" if s["last_query"] is None else f"{s['last_query']:,}" for _, s in st),
                 str(sum(s["missed"] for _, s in st)), joined(col(lambda s: s["c_ratio"]), pct)]
+        if lifted is not None:
+            row.append(joined(col(lambda s: s["lifted"]), pct))
         lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines)
 
@@ -132,6 +139,8 @@ def main(argv=None) -> int:
     ap.add_argument("--at", type=int, default=None, help="also the success at the first evaluation at or after this many env steps")
     ap.add_argument("--to", type=float, nargs="*", default=[0.8], help="success thresholds for the env-steps-to columns")
     ap.add_argument("--partial", action="store_true", help="include a sweep's unfinished runs")
+    ap.add_argument("--lifted", type=float, default=None, metavar="Z",
+                    help="also the share of queried goals above height Z (pick and place: 0.435)")
     a = ap.parse_args(argv)
     for p in a.paths:
         if not os.path.isdir(p):
@@ -139,7 +148,7 @@ def main(argv=None) -> int:
     cells = seed_runs(a.paths, a.partial)
     if not cells:
         ap.error("no run folders (with metrics.jsonl) under " + ", ".join(a.paths))
-    print(table(cells, a.at, a.to))
+    print(table(cells, a.at, a.to, a.lifted))
     return 0
 
 

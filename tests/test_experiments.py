@@ -200,7 +200,8 @@ def test_seed_table_on_a_hand_made_sweep(tmp_path):
              "conf_not_queried": c[i][1] if i in c else 1.0}) + "\n"
             for i, y in enumerate(ys)))
         (d / "queries.jsonl").write_text("".join(json.dumps(
-            {"seed": seed, "env_steps": s, "demo_success": ok}) + "\n" for s, ok in qs))
+            {"seed": seed, "env_steps": s, "demo_success": ok, "goal": [1.3, 0.7, 0.42 + 0.1 * (s > 1000)]}) + "\n"
+            for s, ok in qs))
         if done:
             (d / "sweep_done.json").write_text("{}")
 
@@ -218,6 +219,9 @@ def test_seed_table_on_a_hand_made_sweep(tmp_path):
     row = table(cells, 2500, [0.5, 0.8]).splitlines()[2]
     assert "0.70 / 0.60 (0.65 ± 0.05)" in row and "— / —" not in row and "3,000 / —" in row
     assert [s for s, _ in seed_runs([str(tmp_path)], partial=True)["a"]] == [0, 1, 2]
+    lifted = table(cells, None, [0.8], lifted=0.435).splitlines()  # one of each seed's two goals lifted
+    assert lifted[0].endswith("| queried goals above z = 0.435 |") and lifted[2].endswith("| 0.50 / 0.50 (0.50 ± 0.00) |")
+    assert "queried goals above" not in table(cells, None, [0.8])
 
 
 def test_hand_mpc_limits_compare_on_hand_made_demo_files(tmp_path, native_envs, capsys):
