@@ -191,20 +191,18 @@ class Spec:
     reuse: dict = dataclasses.field(default_factory=dict)  # cell key -> a finished run folder standing in for it
 
     def batched_flags(self) -> list[str]:
-        """The flags whose numeric values one program runs side by side: a grid's flags with
-        more than one number among their values, or those that [[cells]] set to more than
-        one number (none when ``batch`` is off or seeds are split)."""
+        """The flags of config.BATCHABLE that the spec's cells (a grid's or [[cells]]') set to
+        more than one number: those one program may run side by side (none when ``batch`` is
+        off or seeds are split). Which of them a cell batches depends on its algorithm
+        (``batched_values``)."""
         if not self.batch or self.split_seeds:
             return []
-        if self.explicit:
-            nums: dict = {}
-            for c in self.explicit:
-                for k, v in c:
-                    if k in BATCHABLE and is_number(v):
-                        nums.setdefault(k, set()).add(float(v))
-            return [k for k, vs in nums.items() if len(vs) > 1]
-        return [k for k in self.grid if k in BATCHABLE and (self.algo or "goal") in BATCHABLE[k]
-                and sum(is_number(v) for v in self.grid[k]) > 1]
+        nums: dict = {}
+        for c in self.cells():
+            for k, v in c.values:
+                if k in BATCHABLE and is_number(v):
+                    nums.setdefault(k, set()).add(float(v))
+        return [k for k, vs in nums.items() if len(vs) > 1]
 
     def batched_values(self, cell: Cell) -> dict:
         """The cell's values a batched program takes side by side (as floats, the way its
