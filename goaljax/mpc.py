@@ -360,7 +360,7 @@ def run_planner(logdir: str, threads: int = 1, say=None) -> MPCConfig:
         cfg = recorded(have, threads)
         how = "as the run recorded"
     elif rundir.latest_checkpoint(logdir) is not None:
-        cfg = MPCConfig(**{**PREDATES, "threads": threads})
+        cfg = recorded({}, threads)  # every setting at its PREDATES value
         how = "as planned before runs recorded them"
     else:
         cfg, how = MPCConfig(threads=threads), "the defaults"
