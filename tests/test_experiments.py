@@ -407,3 +407,28 @@ def test_hand_mpc_mjx_refuses_a_file_not_planned_on_the_pruned_model():
     ref = os.path.join(os.path.dirname(__file__), "..", "experiments", "results", "hand_mpc_demos", "hand_block.npz")
     with pytest.raises(SystemExit, match="not a goaljax.mpc file planned on the pruned model"):
         main([ref, "--task", "hand_block"])
+
+
+def test_expert_demo_compare_describes_a_hand_made_episode():
+    from experiments.expert_demo_compare import describe
+
+    T, n = 4, 2
+    obs = np.zeros((T + 1, n, 25), np.float32)
+    obs[:, :, 5] = 0.425
+    obs[2:4, 0, 5] = 0.45           # episode 0: lifted after step 2, dropped after step 4
+    obs[1:, 1, 0] = [0.1, 0.2, 0.3, 0.4]  # episode 1: the gripper moves 0.4 m along x
+    act = np.zeros((T, n, 4), np.float32)
+    act[:, 0, 3] = [1, -1, -1, 1]   # two gripper sign changes
+    act[:, 1, 0] = [0, 1, 0, 1]     # |Δa| on x: 1, 1, 1 -> jerk 1/3 over three move dims
+    goal = np.array([[0.0, 0.0, 0.5], [0.0, 0.0, 0.425]], np.float32)
+    ag = obs[:, :, 3:6].copy()
+    ag[1:, 1] = goal[1]             # episode 1 at its goal from step 1
+    f = describe(obs, act, ag, goal, np.array([False, True]), 0.435)
+    np.testing.assert_array_equal(f["lifted_goal"], [True, False])
+    np.testing.assert_allclose(f["at_goal"], [0.0, 1.0])
+    assert np.isnan(f["t_goal"][0]) and f["t_goal"][1] == 1
+    assert f["t_lift"][0] == 2 and np.isnan(f["t_lift"][1])
+    np.testing.assert_array_equal(f["drop"], [1.0, 0.0])
+    np.testing.assert_array_equal(f["grip_flips"], [2.0, 0.0])
+    np.testing.assert_allclose(f["jerk"], [0.0, 1 / 3], rtol=1e-6)
+    np.testing.assert_allclose(f["path"], [0.0, 0.4], rtol=1e-6)
