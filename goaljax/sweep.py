@@ -55,6 +55,8 @@ done (as if they had run in one program, to float rounding); until then the tabl
 the seeds finished so far (``--table_only`` tabulates them without running anything). Each program is then short
 enough to finish in one sitting: a long sweep makes progress that outlives its
 checkpoints (a checkpoint holds the replay buffer, ~100 MB per seed; metrics are kept).
+``--programs N`` trains at most N programs in the process and then stops, so a worker
+can be fitted to the time left (the same command later goes on).
 
 Several workers can share one sweep: run the same command in two shells on one host
 (``flock`` across machines depends on the file system). Each worker takes the programs
@@ -776,7 +778,13 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=None, help="the sweep's folder (default sweeps/<name>)")
     p.add_argument("--dry_run", action="store_true", help="check the spec and list what would run")
     p.add_argument("--table_only", action="store_true", help="run nothing: tabulate the cells finished so far")
+    p.add_argument("--programs", type=int, default=None, metavar="N",
+                   help="train at most N programs in this process, then stop (reused runs do not count): "
+                        "fit a sitting's time; the same command again goes on")
     a = p.parse_args(argv)
+    if a.programs is not None and a.programs < 1:
+        print(f"error: --programs must be >= 1, got {a.programs}", file=sys.stderr)
+        return 2
     try:
         spec = load_spec(a.spec)
         out = a.out or os.path.join("sweeps", spec.name)
@@ -796,8 +804,13 @@ def main(argv=None) -> int:
             print(f"  {s.action:6s} {s.key}: python -m goaljax.train {' '.join(s.argv)}")
         return 0
     failed, took, elsewhere = [], [], []  # took: wall seconds of each program trained in this sitting
+    trained = 0
     for i, s in enumerate([] if a.table_only else todo):
         seed = "" if s.seed is None else f" seed {s.seed}"
+        if a.programs is not None and trained >= a.programs:
+            print(f"sweep: {trained} program(s) trained, the --programs limit; {len(todo) - i} left for "
+                  "another run of the same command", file=sys.stderr, flush=True)
+            break
         claim = rundir.Claim(claim_path(out, s.d))
         holder = None
         if not claim.take():  # another worker of this sweep runs it
@@ -817,6 +830,7 @@ def main(argv=None) -> int:
                 elsewhere.append(s)
                 continue
             code = run_step(spec, out, s, i, todo, took)
+            trained += s.action in ("run", "resume", "restart")
         except SpecError as e:
             print(f"error: {a.spec}: {e}", file=sys.stderr)
             return 2

@@ -512,3 +512,29 @@ def test_split_seeds_reuse_the_seeds_a_run_has_and_train_the_others(tmp_path, ca
     capsys.readouterr()
     assert sweep.main([spec, "--out", out]) == 0 and len(ran) == 1
     assert "1 cells (1 done, 0 to run;" in capsys.readouterr().err
+
+
+@pytest.mark.timeout(120)
+def test_programs_limit_trains_that_many_then_stops_and_a_rerun_goes_on(tmp_path, capsys, monkeypatch):
+    """--programs N trains N programs and stops with the rest left; the same command goes
+    on from there; --programs 0 is refused in one line before anything runs."""
+    spec_path = write(tmp_path, BASE + "[grid]\nn_batches = [2, 4, 8]\n")
+    out = str(tmp_path / "out")
+    d = [s.d for s in sweep.plan(sweep.load_spec(spec_path), out)]
+    ran = []
+
+    def fake_train(argv):
+        ran.append(argv[argv.index("--logdir") + 1])
+        os.makedirs(ran[-1], exist_ok=True)
+        return 0
+
+    monkeypatch.setattr(train, "main", fake_train)
+    monkeypatch.setattr(sweep, "write_outputs", lambda spec, out: None)
+    assert sweep.main([spec_path, "--out", out, "--programs", "0"]) == 2
+    err = capsys.readouterr().err
+    assert "--programs must be >= 1, got 0" in err and len(err.strip().splitlines()) == 1 and ran == []
+    assert sweep.main([spec_path, "--out", out, "--programs", "2"]) == 0
+    assert ran == d[:2], ran
+    assert "2 program(s) trained, the --programs limit; 1 left" in capsys.readouterr().err
+    assert sweep.main([spec_path, "--out", out, "--programs", "2"]) == 0
+    assert ran == d, ran
