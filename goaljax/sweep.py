@@ -83,6 +83,12 @@ whose folder does not exist yet is trained):
 
     "fetch_pick_place: query_budget=20" = "experiments/results/sweeps/paced/cells/...__seed={seed}"
 
+Specs that share their settings can say so once: ``extends = "base/fetch_push_goal.toml"``
+(relative to the spec's folder) takes every key of that file but ``name``; the spec's own
+keys win, its [flags], [metric], [paper] and [reuse] are merged key by key into the
+base's, a [grid] or [[cells]] of its own replaces the base's, and a flag its grid or
+cells vary leaves the base's [flags]. A base may extend another (a loop is an error).
+
 Anything else is a one-line error before anything runs.
 """
 
@@ -105,7 +111,7 @@ from goaljax.cli import SECTIONS, field_kind
 from goaljax.config import BATCHABLE, WHOLE, ConfigError
 
 KEYS = {"name", "task", "tasks", "algo", "seeds", "seed", "total_env_steps", "flags", "grid", "cells", "metric",
-        "paper", "batch", "split_seeds", "reuse"}
+        "paper", "batch", "split_seeds", "reuse", "extends"}
 METRICS = ("final_success", "steps_to", "convergence")
 COLUMNS = ("success_rate", "success_unseen")  # which evaluation: the training goals', or the held-out half's
 RESERVED = {"task", "algo", "num_seeds", "seed", "total_env_steps", "logdir", "resume"}  # the spec sets these
@@ -263,14 +269,55 @@ class Spec:
         return a
 
 
-def load_spec(path: str) -> Spec:
+MERGED = ("flags", "metric", "paper", "reuse")  # tables a spec merges key by key into its base's
+
+
+def read_toml(path: str) -> dict:
     try:
         with open(path, "rb") as f:
-            raw = tomllib.load(f)
+            return tomllib.load(f)
     except FileNotFoundError:
         raise SpecError(f"{path}: no such file")
     except tomllib.TOMLDecodeError as e:
         raise SpecError(f"{path}: not valid TOML ({e})")
+
+
+def resolve_extends(path: str, raw: dict, chain: tuple = ()) -> dict:
+    """The spec ``raw`` (read from ``path``) with its ``extends`` base (a TOML file, relative to
+    the spec's folder; bases may extend bases) folded in: the spec's own keys win; [flags],
+    [metric], [paper] and [reuse] merge key by key; a [grid] or [[cells]] of its own replaces
+    the base's, and a base flag that the spec's grid or cells vary is dropped from [flags];
+    ``name`` is never inherited (it defaults to the spec file's name)."""
+    base_name = raw.pop("extends", None)
+    if base_name is None:
+        return raw
+    if not isinstance(base_name, str) or not base_name:
+        raise SpecError(f"extends must be a spec file (a string), got {base_name!r}")
+    base_path = os.path.normpath(os.path.join(os.path.dirname(path), base_name))
+    chain = chain + (os.path.normpath(path),)
+    if base_path in chain:
+        raise SpecError("extends loops: " + " -> ".join(os.path.basename(p) for p in chain + (base_path,)))
+    base = resolve_extends(base_path, read_toml(base_path), chain)
+    base.pop("name", None)
+    if "grid" in raw or "cells" in raw:
+        base.pop("grid", None)
+        base.pop("cells", None)
+    varied = set(raw.get("grid", {})) | {k for c in raw.get("cells", []) if isinstance(c, dict) for k in c}
+    merged = {**base, **raw}
+    for k in MERGED:
+        if isinstance(base.get(k), dict) and isinstance(raw.get(k, {}), dict):
+            merged[k] = {**base[k], **raw.get(k, {})}
+    if isinstance(merged.get("flags"), dict):
+        merged["flags"] = {k: v for k, v in merged["flags"].items() if k not in varied or k in raw.get("flags", {})}
+    if ("task" in raw or "tasks" in raw) and ("task" in base or "tasks" in base):  # the spec's own task(s) win
+        for k in ("task", "tasks"):
+            if k not in raw:
+                merged.pop(k, None)
+    return merged
+
+
+def load_spec(path: str) -> Spec:
+    raw = resolve_extends(path, read_toml(path))
     unknown = sorted(set(raw) - KEYS)
     if unknown:
         raise SpecError(f"unknown key {unknown[0]!r} (valid: {', '.join(sorted(KEYS))})")

@@ -1,6 +1,7 @@
 """``python -m goaljax.sweep``: bad specs fail in one line before anything runs; a sweep runs
 every cell, tabulates mean ± SD over seeds, and a finished sweep rerun does no work."""
 
+import dataclasses
 import json
 import os
 
@@ -51,6 +52,42 @@ def test_bad_spec_is_one_line_and_writes_nothing(tmp_path, capsys, extra, msg):
     err = capsys.readouterr().err
     assert msg in err and len(err.strip().splitlines()) == 1, err
     assert not out.exists()
+
+
+@pytest.mark.timeout(60)
+def test_a_spec_extending_a_base_resolves_as_if_spelled_out(tmp_path):
+    """extends: the base's keys but its name; [flags]/[metric]/[paper] merged key by key, the
+    spec's own winning; its [grid] replaces the base's, and a base flag it varies is dropped."""
+    os.makedirs(tmp_path / "base")
+    write(tmp_path / "base", BASE.replace("[flags]", "name = \"base\"\n[flags]") + "layers = 2\n"
+          "[grid]\nn_batches = [2, 4]\n[metric]\nkind = \"steps_to\"\nthreshold = 0.5\n"
+          "[paper]\n\"point2d: hidden=16\" = 0.1\n", name="b.toml")
+    child = write(tmp_path, "extends = \"base/b.toml\"\nseeds = 3\n[flags]\nnum_envs = 4\n"
+                  "[grid]\nhidden = [16, 64]\n[metric]\nthreshold = 0.7\n[paper]\n\"point2d: hidden=64\" = 0.2\n",
+                  name="child.toml")
+    spelled = write(tmp_path, BASE.replace("seeds = 2", "seeds = 3").replace("num_envs = 8", "num_envs = 4")
+                    .replace("hidden = 32\n", "") + "layers = 2\n[grid]\nhidden = [16, 64]\n"
+                    "[metric]\nkind = \"steps_to\"\nthreshold = 0.7\n"
+                    "[paper]\n\"point2d: hidden=16\" = 0.1\n\"point2d: hidden=64\" = 0.2\n", name="child2.toml")
+    a, b = sweep.load_spec(child), sweep.load_spec(spelled)
+    assert a.name == "child" and dataclasses.replace(a, name="child2") == b
+    assert [c.key for c in a.cells()] == ["point2d: hidden=16", "point2d: hidden=64"]
+    assert a.flags["num_envs"] == 4 and "hidden" not in a.flags and a.threshold == 0.7
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("files, msg", [
+    ({"s.toml": "extends = \"a.toml\"\n", "a.toml": "extends = \"s.toml\"\n"}, "extends loops: s.toml -> a.toml -> s.toml"),
+    ({"s.toml": "extends = \"nope.toml\"\n"}, "nope.toml: no such file"),
+    ({"s.toml": "extends = 3\n"}, "extends must be a spec file (a string), got 3"),
+])
+def test_a_bad_extends_is_one_line(tmp_path, capsys, files, msg):
+    for name, text in files.items():
+        write(tmp_path, text + BASE, name=name)
+    assert sweep.main([str(tmp_path / "s.toml"), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert msg in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "out").exists()
 
 
 @pytest.mark.timeout(600)
