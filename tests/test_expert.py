@@ -76,6 +76,25 @@ def test_shipped_experts_load_and_report_success():
         assert size < 5e6, (t, size)
 
 
+@pytest.mark.timeout(120)
+def test_a_built_package_ships_every_expert_file(tmp_path):
+    """A non-editable install gets every shipped expert: setuptools' build_py (what a wheel
+    holds) copies each file of goaljax/experts/ beside the package code."""
+    import subprocess
+    import sys
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    out = subprocess.run([sys.executable, "setup.py", "build_py", "--build-lib", str(tmp_path)], cwd=root,
+                         capture_output=True, text=True, timeout=100)
+    assert out.returncode == 0, out.stderr[-2000:]
+    built = {os.path.relpath(os.path.join(r, f), tmp_path) for r, _, fs in os.walk(tmp_path) for f in fs}
+    experts = os.path.join(root, "goaljax", "experts")
+    shipped = {os.path.relpath(os.path.join(r, f), root) for r, _, fs in os.walk(experts) for f in fs
+               if "__pycache__" not in r}
+    assert len(shipped) > 9 and shipped <= built, sorted(shipped - built)[:5]
+    for mod in ("goaljax/train.py", "goaljax/envs/fetch.py", "goaljax/envs/hand_reach_demo.npz"):
+        assert mod in built, mod
+
 @pytest.mark.timeout(600)
 @pytest.mark.parametrize("task", ["fetch_reach", "fetch_push", "fetch_pick_place", "fetch_slide", "hand_reach",
                                   "hand_block", "hand_egg", "hand_pen", "point2d"])
