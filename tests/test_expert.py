@@ -84,10 +84,16 @@ def test_a_built_package_ships_every_expert_file(tmp_path):
     import sys
 
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    out = subprocess.run([sys.executable, "setup.py", "build_py", "--build-lib", str(tmp_path)], cwd=root,
+    src, lib = tmp_path / "src", tmp_path / "lib"  # a clean copy: an editable install's egg-info lists files too
+    skip = shutil.ignore_patterns("__pycache__", "*.egg-info")
+    for d in ("goaljax", "envs"):
+        shutil.copytree(os.path.join(root, d), src / d, ignore=skip)
+    for f in ("setup.py", "pyproject.toml", "README.md"):
+        shutil.copy(os.path.join(root, f), src / f)
+    out = subprocess.run([sys.executable, "setup.py", "build_py", "--build-lib", str(lib)], cwd=src,
                          capture_output=True, text=True, timeout=100)
     assert out.returncode == 0, out.stderr[-2000:]
-    built = {os.path.relpath(os.path.join(r, f), tmp_path) for r, _, fs in os.walk(tmp_path) for f in fs}
+    built = {os.path.relpath(os.path.join(r, f), lib) for r, _, fs in os.walk(lib) for f in fs}
     experts = os.path.join(root, "goaljax", "experts")
     shipped = {os.path.relpath(os.path.join(r, f), root) for r, _, fs in os.walk(experts) for f in fs
                if "__pycache__" not in r}
