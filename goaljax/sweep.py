@@ -56,7 +56,8 @@ the seeds finished so far (``--table_only`` tabulates them without running anyth
 enough to finish in one sitting: a long sweep makes progress that outlives its
 checkpoints (a checkpoint holds the replay buffer, ~100 MB per seed; metrics are kept).
 ``--programs N`` trains at most N programs in the process and then stops, so a worker
-can be fitted to the time left (the same command later goes on).
+can be fitted to the time left (the same command later goes on); ``--status`` says how
+many programs are done, running and left, and how long the trained ones took.
 
 Several workers can share one sweep: run the same command in two shells on one host
 (``flock`` across machines depends on the file system). Each worker takes the programs
@@ -825,6 +826,9 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=None, help="the sweep's folder (default sweeps/<name>)")
     p.add_argument("--dry_run", action="store_true", help="check the spec and list what would run")
     p.add_argument("--table_only", action="store_true", help="run nothing: tabulate the cells finished so far")
+    p.add_argument("--status", action="store_true",
+                   help="run nothing: how many programs are done, running (how far, by which PID) and left, "
+                        "and how long the trained ones took")
     p.add_argument("--programs", type=int, default=None, metavar="N",
                    help="train at most N programs in this process, then stop (reused runs do not count): "
                         "fit a sitting's time; the same command again goes on")
@@ -846,6 +850,9 @@ def main(argv=None) -> int:
     print(f"{spec.name}: {n_cells} cells ({n_done} done, {n_cells - n_done} to run"
           + (f"; {len(todo)} of their {len(steps)} one-seed programs" if spec.split_seeds else "") + f") in {out}"
           + (f"; {batched} batched program(s) of several cells" if batched else ""), file=sys.stderr)
+    if a.status:
+        print(status(steps))
+        return 0
     if a.dry_run:
         for s in steps:
             print(f"  {s.action:6s} {s.key}: python -m goaljax.train {' '.join(s.argv)}")
@@ -898,6 +905,54 @@ def main(argv=None) -> int:
               file=sys.stderr)
         return 1
     return 0
+
+
+def last_row(d: str) -> typing.Optional[dict]:
+    """The last evaluation a run folder has written, or None."""
+    rows = rundir.read_lines(os.path.join(d, "metrics.jsonl")) if os.path.isdir(d) else []
+    return json.loads(rows[-1]) if rows else None
+
+
+def status(steps: list) -> str:
+    """Where a sweep stands, read from disk: programs done (and the wall minutes of those
+    trained, not reused), running (a goaljax.train run holds the folder: its env steps
+    so far, pace and time left) and left, with the time the rest takes at the pace seen."""
+    trained, running, left = [], [], {}
+    for s in steps:
+        seed = "" if s.seed is None else f" seed {s.seed}"
+        if s.action == "done":
+            done = rundir.read_json(os.path.join(s.d, DONE)) if os.path.isfile(os.path.join(s.d, DONE)) else {}
+            row = last_row(s.d)
+            if "reused_from" not in done and row is not None and row.get("wall_s"):
+                trained.append(row["wall_s"] / 60)
+            continue
+        holder = rundir.lock_holder(s.d) if os.path.isdir(s.d) else None
+        if holder is None:
+            left[s.action] = left.get(s.action, 0) + 1
+            continue
+        total = int(s.argv[s.argv.index("--total_env_steps") + 1]) if "--total_env_steps" in s.argv else None
+        row = last_row(s.d)
+        at = row["env_steps"] if row else 0
+        pace = ""
+        if row and row.get("wall_s") and total:
+            rate = at / row["wall_s"]
+            pace = f" at {rate:,.0f} env steps/s, ~{(total - at) / rate / 60:.0f} min left"
+        running.append(f"  running  {s.key}{seed}: {at:,} of {total or '?':,} env steps{pace} "
+                       f"(PID {holder if holder > 0 else 'unknown'})")
+    n_done = sum(s.action == "done" for s in steps)
+    lines = [f"{len(steps)} program(s): {n_done} done, {len(running)} running, {sum(left.values())} to do"
+             + (f" ({', '.join(f'{v} {k}' for k, v in sorted(left.items()))})" if left else "")]
+    if trained:
+        per = sum(trained) / len(trained)
+        lines.append(f"  the one trained here took {per:.0f} min" if len(trained) == 1 else
+                     f"  the {len(trained)} trained here took {min(trained):.0f}-{max(trained):.0f} min each "
+                     f"(mean {per:.0f})")
+        to_train = sum(v for k, v in left.items() if k in ("run", "resume", "restart"))
+        if to_train:
+            lines.append(f"  the {to_train} left to train: ~{to_train * per / 60:.1f} h at that pace on one worker")
+    else:
+        lines.append("  none trained here yet to time")
+    return "\n".join(lines + running)
 
 
 def run_step(spec: Spec, out: str, s: Step, i: int, todo: list, took: list) -> int:

@@ -575,3 +575,47 @@ def test_programs_limit_trains_that_many_then_stops_and_a_rerun_goes_on(tmp_path
     assert "2 program(s) trained, the --programs limit; 1 left" in capsys.readouterr().err
     assert sweep.main([spec_path, "--out", out, "--programs", "2"]) == 0
     assert ran == d, ran
+
+
+@pytest.mark.timeout(120)
+def test_status_counts_done_running_and_left_and_times_the_trained(tmp_path, capsys, monkeypatch):
+    """--status runs nothing and reads the disk: a trained program's wall time, a reused
+    one not timed, a folder a goaljax.train run holds as running with its env steps, pace
+    and time left, the rest to do with the time they take at the pace seen."""
+    from goaljax import rundir
+
+    monkeypatch.setattr(train, "main", lambda argv: pytest.fail(f"trained: {argv}"))
+    run = finished_run(tmp_path, seeds=(0,), **{"ddpg.n_batches": 2})
+    spec_path = write(tmp_path, "split_seeds = true\n" + BASE.replace("seeds = 2", "seeds = 3")
+                      + "[grid]\nn_batches = [2, 4]\n" + f'[reuse]\n"point2d: n_batches=2" = "{run}"\n')
+    out = str(tmp_path / "out")
+    spec = sweep.load_spec(spec_path)
+    steps = {(s.key, s.seed): s for s in sweep.plan(spec, out)}
+    assert sweep.main([spec_path, "--out", out, "--status"]) == 0
+    first = capsys.readouterr().out
+    assert first.startswith("6 program(s): 0 done, 0 running, 6 to do (1 reuse, 5 run)"), first
+    assert "none trained here yet to time" in first
+
+    def finish(key, seed, wall_s):
+        s = steps[(key, seed)]
+        os.makedirs(s.d)
+        open(os.path.join(s.d, "config.json"), "w").write(json.dumps(train.resolve(s.argv).to_dict()))
+        open(os.path.join(s.d, "metrics.jsonl"), "w").write(json.dumps(
+            {"seed": seed, "env_steps": 800, "success_rate": 0.5, "chunk": 1, "wall_s": wall_s}) + "\n")
+        open(os.path.join(s.d, "queries.jsonl"), "w").write("")
+        rundir.write_json(os.path.join(s.d, sweep.DONE), {"argv": s.argv})
+
+    finish("point2d: n_batches=4", 0, 600.0)
+    finish("point2d: n_batches=4", 1, 1200.0)
+    busy = steps[("point2d: n_batches=2", 1)].d
+    os.makedirs(busy)
+    open(os.path.join(busy, "metrics.jsonl"), "w").write(json.dumps({"seed": 1, "env_steps": 200, "wall_s": 20.0}) + "\n")
+    with rundir.RunLock(busy):
+        assert sweep.main([spec_path, "--out", out, "--status"]) == 0
+    got = capsys.readouterr().out.splitlines()
+    assert got[0] == "6 program(s): 2 done, 1 running, 3 to do (1 reuse, 2 run)", got
+    assert got[1] == "  the 2 trained here took 10-20 min each (mean 15)"
+    assert got[2] == "  the 2 left to train: ~0.5 h at that pace on one worker"
+    assert got[3] == (f"  running  point2d: n_batches=2 seed 1: 200 of 800 env steps at 10 env steps/s, "
+                      f"~1 min left (PID {os.getpid()})")
+    assert not os.path.isdir(steps[("point2d: n_batches=2", 0)].d)  # the reuse is listed, not copied
