@@ -851,7 +851,7 @@ def main(argv=None) -> int:
           + (f"; {len(todo)} of their {len(steps)} one-seed programs" if spec.split_seeds else "") + f") in {out}"
           + (f"; {batched} batched program(s) of several cells" if batched else ""), file=sys.stderr)
     if a.status:
-        print(status(steps))
+        print(status(out, steps))
         return 0
     if a.dry_run:
         for s in steps:
@@ -913,16 +913,17 @@ def last_row(d: str) -> typing.Optional[dict]:
     return json.loads(rows[-1]) if rows else None
 
 
-def status(steps: list) -> str:
+def status(out: str, steps: list) -> str:
     """Where a sweep stands, read from disk: programs done (and the wall minutes of those
     trained, not reused), running (a goaljax.train run holds the folder: its env steps
     so far, pace and time left) and left, with the time the rest takes at the pace seen."""
     trained, running, left = [], [], {}
     for s in steps:
         seed = "" if s.seed is None else f" seed {s.seed}"
-        if s.action == "done":
-            done = rundir.read_json(os.path.join(s.d, DONE)) if os.path.isfile(os.path.join(s.d, DONE)) else {}
-            row = last_row(s.d)
+        if s.action == "done":  # a batched program's folder may be gone: its cells' rows carry its wall time
+            d = s.d if os.path.isfile(os.path.join(s.d, DONE)) else cell_dir(out, s.cells[0])
+            done = rundir.read_json(os.path.join(d, DONE)) if os.path.isfile(os.path.join(d, DONE)) else {}
+            row = last_row(d)
             if "reused_from" not in done and row is not None and row.get("wall_s"):
                 trained.append(row["wall_s"] / 60)
             continue
