@@ -56,8 +56,10 @@ the seeds finished so far (``--table_only`` tabulates them without running anyth
 enough to finish in one sitting: a long sweep makes progress that outlives its
 checkpoints (a checkpoint holds the replay buffer, ~100 MB per seed; metrics are kept).
 ``--programs N`` trains at most N programs in the process and then stops, so a worker
-can be fitted to the time left (the same command later goes on); ``--status`` says how
-many programs are done, running and left, and how long the trained ones took.
+can be fitted to the time left (the same command later goes on); ``--time_limit S``
+starts only the programs that the pace seen (``estimate_minutes``) says end within S
+seconds; ``--status`` says how many programs are done, running and left, and how long
+the trained ones took.
 
 Several workers can share one sweep: run the same command in two shells on one host
 (``flock`` across machines depends on the file system). Each worker takes the programs
@@ -832,9 +834,17 @@ def main(argv=None) -> int:
     p.add_argument("--programs", type=int, default=None, metavar="N",
                    help="train at most N programs in this process, then stop (reused runs do not count): "
                         "fit a sitting's time; the same command again goes on")
+    p.add_argument("--time_limit", type=float, default=None, metavar="S",
+                   help="seconds: start no program that the pace seen (its cell's trained seeds, else every "
+                        "trained program; --status) says would not end within S of this command's start; "
+                        "one not yet timed starts. A program started runs to its end")
     a = p.parse_args(argv)
+    t_start = time.time()
     if a.programs is not None and a.programs < 1:
         print(f"error: --programs must be >= 1, got {a.programs}", file=sys.stderr)
+        return 2
+    if a.time_limit is not None and not a.time_limit > 0:
+        print(f"error: --time_limit must be positive (seconds), got {a.time_limit:g}", file=sys.stderr)
         return 2
     try:
         spec = load_spec(a.spec)
@@ -858,13 +868,21 @@ def main(argv=None) -> int:
             print(f"  {s.action:6s} {s.key}: python -m goaljax.train {' '.join(s.argv)}")
         return 0
     failed, took, elsewhere = [], [], []  # took: wall seconds of each program trained in this sitting
-    trained = 0
+    trained, no_time = 0, 0
     for i, s in enumerate([] if a.table_only else todo):
         seed = "" if s.seed is None else f" seed {s.seed}"
         if a.programs is not None and trained >= a.programs:
             print(f"sweep: {trained} program(s) trained, the --programs limit; {len(todo) - i} left for "
                   "another run of the same command", file=sys.stderr, flush=True)
             break
+        if a.time_limit is not None and s.action in ("run", "resume", "restart"):
+            est = estimate_minutes(s, trained_minutes(out, steps))
+            left_s = a.time_limit - (time.time() - t_start)
+            if est is not None and est * 60 > left_s:
+                print(f"[{i + 1}/{len(todo)}] {s.key}{seed}: not started, ~{est:.0f} min at the pace seen and "
+                      f"{max(left_s, 0) / 60:.0f} min left of --time_limit", file=sys.stderr, flush=True)
+                no_time += 1
+                continue
         claim = rundir.Claim(claim_path(out, s.d))
         holder = None
         if not claim.take():  # another worker of this sweep runs it
@@ -896,6 +914,9 @@ def main(argv=None) -> int:
         if code != 0:
             failed.append((s, code))
     write_outputs(spec, out)
+    if no_time:
+        print(f"sweep: {no_time} program(s) not started for --time_limit; the same command later goes on",
+              file=sys.stderr)
     if elsewhere:
         print(f"sweep: {len(elsewhere)} program(s) were running in another process or waiting for a run one "
               "writes; the table has what was "
@@ -913,19 +934,46 @@ def last_row(d: str) -> typing.Optional[dict]:
     return json.loads(rows[-1]) if rows else None
 
 
+def trained_minutes(out: str, steps: list) -> dict:
+    """Program key -> the wall minutes of its finished programs that were trained (not
+    reused), read from their last metrics row: one entry per seed of a split cell."""
+    took = {}
+    for s in steps:  # done = its DONE file is there (read anew: a plan made earlier may be stale)
+        # a batched program's folder may be gone: its cells' rows carry its wall time
+        d = s.d if os.path.isfile(os.path.join(s.d, DONE)) or len(s.cells) == 1 else cell_dir(out, s.cells[0])
+        if not os.path.isfile(os.path.join(d, DONE)):
+            continue
+        done = rundir.read_json(os.path.join(d, DONE))
+        row = last_row(d)
+        if "reused_from" not in done and row is not None and row.get("wall_s"):
+            took.setdefault(s.key, []).append(row["wall_s"] / 60)
+    return took
+
+
+def estimate_minutes(s: Step, took: dict) -> typing.Optional[float]:
+    """How long program ``s`` should take, from ``trained_minutes``: the mean of its own
+    cell's trained seeds, else of every trained program; for a resume, the share of its
+    env steps still to run. None before any program was timed."""
+    pool = took.get(s.key) or [m for ms in took.values() for m in ms]
+    if not pool:
+        return None
+    per = sum(pool) / len(pool)
+    if s.action == "resume" and "--total_env_steps" in s.argv:
+        row = last_row(s.d)
+        total = int(s.argv[s.argv.index("--total_env_steps") + 1])
+        per *= max(0.0, 1 - (row["env_steps"] if row else 0) / total)
+    return per
+
+
 def status(out: str, steps: list) -> str:
     """Where a sweep stands, read from disk: programs done (and the wall minutes of those
     trained, not reused), running (a goaljax.train run holds the folder: its env steps
     so far, pace and time left) and left, with the time the rest takes at the pace seen."""
-    trained, running, left = [], [], {}
+    trained = [m for ms in trained_minutes(out, steps).values() for m in ms]
+    running, left = [], {}
     for s in steps:
         seed = "" if s.seed is None else f" seed {s.seed}"
-        if s.action == "done":  # a batched program's folder may be gone: its cells' rows carry its wall time
-            d = s.d if os.path.isfile(os.path.join(s.d, DONE)) else cell_dir(out, s.cells[0])
-            done = rundir.read_json(os.path.join(d, DONE)) if os.path.isfile(os.path.join(d, DONE)) else {}
-            row = last_row(d)
-            if "reused_from" not in done and row is not None and row.get("wall_s"):
-                trained.append(row["wall_s"] / 60)
+        if s.action == "done":
             continue
         holder = rundir.lock_holder(s.d) if os.path.isdir(s.d) else None
         if holder is None:

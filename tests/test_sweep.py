@@ -578,6 +578,18 @@ def test_programs_limit_trains_that_many_then_stops_and_a_rerun_goes_on(tmp_path
 
 
 @pytest.mark.timeout(120)
+def finish_program(s, wall_s):
+    """Write one-seed program ``s``'s folder as if goaljax.train had run it in ``wall_s`` seconds."""
+    from goaljax import rundir
+
+    os.makedirs(s.d)
+    open(os.path.join(s.d, "config.json"), "w").write(json.dumps(train.resolve(s.argv).to_dict()))
+    open(os.path.join(s.d, "metrics.jsonl"), "w").write(json.dumps(
+        {"seed": s.seed, "env_steps": 800, "success_rate": 0.5, "chunk": 1, "wall_s": wall_s}) + "\n")
+    open(os.path.join(s.d, "queries.jsonl"), "w").write("")
+    rundir.write_json(os.path.join(s.d, sweep.DONE), {"argv": s.argv})
+
+
 def test_status_counts_done_running_and_left_and_times_the_trained(tmp_path, capsys, monkeypatch):
     """--status runs nothing and reads the disk: a trained program's wall time, a reused
     one not timed, a folder a goaljax.train run holds as running with its env steps, pace
@@ -596,17 +608,8 @@ def test_status_counts_done_running_and_left_and_times_the_trained(tmp_path, cap
     assert first.startswith("6 program(s): 0 done, 0 running, 6 to do (1 reuse, 5 run)"), first
     assert "none trained here yet to time" in first
 
-    def finish(key, seed, wall_s):
-        s = steps[(key, seed)]
-        os.makedirs(s.d)
-        open(os.path.join(s.d, "config.json"), "w").write(json.dumps(train.resolve(s.argv).to_dict()))
-        open(os.path.join(s.d, "metrics.jsonl"), "w").write(json.dumps(
-            {"seed": seed, "env_steps": 800, "success_rate": 0.5, "chunk": 1, "wall_s": wall_s}) + "\n")
-        open(os.path.join(s.d, "queries.jsonl"), "w").write("")
-        rundir.write_json(os.path.join(s.d, sweep.DONE), {"argv": s.argv})
-
-    finish("point2d: n_batches=4", 0, 600.0)
-    finish("point2d: n_batches=4", 1, 1200.0)
+    finish_program(steps[("point2d: n_batches=4", 0)], 600.0)
+    finish_program(steps[("point2d: n_batches=4", 1)], 1200.0)
     busy = steps[("point2d: n_batches=2", 1)].d
     os.makedirs(busy)
     open(os.path.join(busy, "metrics.jsonl"), "w").write(json.dumps({"seed": 1, "env_steps": 200, "wall_s": 20.0}) + "\n")
@@ -619,3 +622,45 @@ def test_status_counts_done_running_and_left_and_times_the_trained(tmp_path, cap
     assert got[3] == (f"  running  point2d: n_batches=2 seed 1: 200 of 800 env steps at 10 env steps/s, "
                       f"~1 min left (PID {os.getpid()})")
     assert not os.path.isdir(steps[("point2d: n_batches=2", 0)].d)  # the reuse is listed, not copied
+
+
+@pytest.mark.timeout(120)
+def test_time_limit_starts_only_the_programs_the_pace_seen_fits(tmp_path, capsys, monkeypatch):
+    """--time_limit skips a program its own cell's trained seeds say is too long, times a
+    cell never trained by every trained program, still does the reuses (no training) and
+    starts what fits; bad values fail in one line."""
+    started = []
+
+    def fake_train(argv):
+        started.append(argv[argv.index("--logdir") + 1])
+        return 1  # a failed program: nothing written, the sweep goes on
+
+    monkeypatch.setattr(train, "main", fake_train)
+    run = finished_run(tmp_path, seeds=(0,), **{"ddpg.n_batches": 2})
+    spec_path = write(tmp_path, "split_seeds = true\n" + BASE.replace("seeds = 2", "seeds = 3")
+                      + "[grid]\nn_batches = [2, 4, 8]\n" + f'[reuse]\n"point2d: n_batches=2" = "{run}"\n')
+    out = str(tmp_path / "out")
+    steps = {(s.key, s.seed): s for s in sweep.plan(sweep.load_spec(spec_path), out)}
+    finish_program(steps[("point2d: n_batches=4", 0)], 20 * 60.0)
+    finish_program(steps[("point2d: n_batches=4", 1)], 40 * 60.0)   # its cell: 30 min a program
+    finish_program(steps[("point2d: n_batches=8", 0)], 60 * 60.0)   # n_batches=8: 60 min
+    # overall mean 40 min: n_batches=2 (never trained here) is timed by it
+    assert sweep.main([spec_path, "--out", out, "--time_limit", str(35 * 60)]) == 1   # the fake run fails
+    err = capsys.readouterr().err
+    assert started == [steps[("point2d: n_batches=4", 2)].d], started   # 30 min fits 35
+    assert err.count(": not started, ") == 4, err   # n_batches=2 seeds 1, 2 (40 min); n_batches=8 seeds 1, 2 (60)
+    assert "sweep: 4 program(s) not started for --time_limit" in err
+    assert "point2d: n_batches=8 seed 1: not started, ~60 min at the pace seen and 35 min left" in err
+    assert "point2d: n_batches=2 seed 1: not started, ~40 min" in err
+    assert os.path.isfile(os.path.join(steps[("point2d: n_batches=2", 0)].d, sweep.DONE))  # reused all the same
+    started.clear()
+    assert sweep.main([spec_path, "--out", out, "--time_limit", str(45 * 60)]) == 1
+    second = [steps[(k, s)].d for k, s in [("point2d: n_batches=2", 1), ("point2d: n_batches=2", 2),
+                                            ("point2d: n_batches=4", 2)]]   # the list's order; 60 min does not fit
+    assert started == second, started
+    capsys.readouterr()
+    for bad in ("0", "-5"):
+        assert sweep.main([spec_path, "--out", out, "--time_limit", bad]) == 2
+        assert capsys.readouterr().err.strip().splitlines()[-1] == \
+            f"error: --time_limit must be positive (seconds), got {float(bad):g}"
+    assert started == second   # nothing started by the refused commands
