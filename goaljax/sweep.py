@@ -993,9 +993,10 @@ def status(out: str, steps: list) -> str:
              + (f" ({', '.join(f'{v} {k}' for k, v in sorted(left.items()))})" if left else "")]
     if trained:
         per = sum(trained) / len(trained)
+        span = (f"{min(trained):.0f}-{max(trained):.0f} min each (mean {per:.0f})"
+                if f"{min(trained):.0f}" != f"{max(trained):.0f}" else f"{per:.0f} min each")
         lines.append(f"  the one trained here took {per:.0f} min" if len(trained) == 1 else
-                     f"  the {len(trained)} trained here took {min(trained):.0f}-{max(trained):.0f} min each "
-                     f"(mean {per:.0f})")
+                     f"  the {len(trained)} trained here took {span}")
         to_train = sum(v for k, v in left.items() if k in ("run", "resume", "restart"))
         if to_train:
             lines.append(f"  the {to_train} left to train: ~{to_train * per / 60:.1f} h at that pace on one worker")
