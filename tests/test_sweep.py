@@ -577,7 +577,6 @@ def test_programs_limit_trains_that_many_then_stops_and_a_rerun_goes_on(tmp_path
     assert ran == d, ran
 
 
-@pytest.mark.timeout(120)
 def finish_program(s, wall_s):
     """Write one-seed program ``s``'s folder as if goaljax.train had run it in ``wall_s`` seconds."""
     from goaljax import rundir
@@ -590,6 +589,7 @@ def finish_program(s, wall_s):
     rundir.write_json(os.path.join(s.d, sweep.DONE), {"argv": s.argv})
 
 
+@pytest.mark.timeout(120)
 def test_status_counts_done_running_and_left_and_times_the_trained(tmp_path, capsys, monkeypatch):
     """--status runs nothing and reads the disk: a trained program's wall time, a reused
     one not timed, a folder a goaljax.train run holds as running with its env steps, pace
