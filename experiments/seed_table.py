@@ -7,7 +7,8 @@ used and the env steps of the last one, the demos that missed their goal, and ho
 more uncertain the queried failures were than those scored and passed over (the median,
 over the evaluations whose chunk queried, of ``conf_queried / conf_not_queried``). Values
 per seed are joined by " / " in seed order, then the mean ± SD (population SD, as the
-sweep's tables) where every seed has one. ``--lifted Z`` adds the share of each seed's
+sweep's tables) where every seed has one. ``--column success_unseen`` reads the held-out
+goals' success of a ``--goal_split`` run in place of ``success_rate``. ``--lifted Z`` adds the share of each seed's
 queried goals whose height is above Z (fetch_pick_place lifts half of its goals off the
 table, whose goals lie at z = 0.42489: ``--lifted 0.435``).
 
@@ -85,12 +86,12 @@ def seed_stats(rows, qs, at: int | None, tos: list[float], ratios=(), lifted: fl
             "lifted": (sum(q["goal"][2] > lifted for q in qs) / len(qs)) if lifted is not None and qs else None}
 
 
-def cell_stats(runs, at, tos, lifted=None) -> list[tuple]:
-    """[(seed, stats)] of a cell, in seed order."""
+def cell_stats(runs, at, tos, lifted=None, column="success_rate") -> list[tuple]:
+    """[(seed, stats)] of a cell, in seed order; success is ``column`` of its rows."""
     out = []
     for _, r in runs:
         qs, cr = queries(r), c_ratios(r)
-        for seed, rows in load_records(r).items():
+        for seed, rows in load_records(r, column).items():
             if rows:
                 out.append((seed, seed_stats(rows, qs.get(seed, []), at, tos, cr.get(seed, ()), lifted)))
     return sorted(out, key=lambda x: x[0])
@@ -106,7 +107,7 @@ def joined(vals, fmt) -> str:
     return s
 
 
-def table(cells: dict, at, tos, lifted=None) -> str:
+def table(cells: dict, at, tos, lifted=None, column="success_rate") -> str:
     pct = lambda v: f"{v:.2f}"
     steps = lambda v: f"{v:,.0f}"
     head = ["cell", "seeds", "final success", "mean of last 3"] + ([f"at {at:,}"] if at is not None else []) \
@@ -115,7 +116,7 @@ def table(cells: dict, at, tos, lifted=None) -> str:
         + ([f"queried goals above z = {lifted:g}"] if lifted is not None else [])
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for cell, runs in sorted(cells.items()):
-        st = cell_stats(runs, at, tos, lifted)
+        st = cell_stats(runs, at, tos, lifted, column)
         if not st:
             continue
         col = lambda f: [f(s) for _, s in st]
@@ -141,6 +142,8 @@ def main(argv=None) -> int:
     ap.add_argument("--partial", action="store_true", help="include a sweep's unfinished runs")
     ap.add_argument("--lifted", type=float, default=None, metavar="Z",
                     help="also the share of queried goals above height Z (pick and place: 0.435)")
+    ap.add_argument("--column", default="success_rate",
+                    help="the success to read: success_rate, or success_unseen (a --goal_split run's held-out goals)")
     a = ap.parse_args(argv)
     for p in a.paths:
         if not os.path.isdir(p):
@@ -148,7 +151,10 @@ def main(argv=None) -> int:
     cells = seed_runs(a.paths, a.partial)
     if not cells:
         ap.error("no run folders (with metrics.jsonl) under " + ", ".join(a.paths))
-    print(table(cells, a.at, a.to, a.lifted))
+    try:
+        print(table(cells, a.at, a.to, a.lifted, a.column))
+    except ValueError as e:  # a run without the column: its folder and the columns it has
+        ap.error(str(e))
     return 0
 
 

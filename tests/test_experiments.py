@@ -195,7 +195,7 @@ def test_seed_table_on_a_hand_made_sweep(tmp_path):
         d.mkdir(parents=True)
         c = dict(conf)  # evaluation index -> (conf_queried, conf_not_queried) of a chunk that queried
         (d / "metrics.jsonl").write_text("".join(json.dumps(
-            {"seed": seed, "env_steps": 1000 * (i + 1), "success_rate": y, "queries_used": 1,
+            {"seed": seed, "env_steps": 1000 * (i + 1), "success_rate": y, "success_unseen": y / 2, "queries_used": 1,
              "queries_chunk": int(i in c), "conf_queried": c[i][0] if i in c else None,
              "conf_not_queried": c[i][1] if i in c else 1.0}) + "\n"
             for i, y in enumerate(ys)))
@@ -222,6 +222,10 @@ def test_seed_table_on_a_hand_made_sweep(tmp_path):
     lifted = table(cells, None, [0.8], lifted=0.435).splitlines()  # one of each seed's two goals lifted
     assert lifted[0].endswith("| queried goals above z = 0.435 |") and lifted[2].endswith("| 0.50 / 0.50 (0.50 ± 0.00) |")
     assert "queried goals above" not in table(cells, None, [0.8])
+    unseen = dict(cell_stats(cells["a"], None, [0.3], column="success_unseen"))  # half of each success
+    assert unseen[0]["final"] == 0.35 and unseen[0]["to"] == [3000] and unseen[1]["to"] == [4000]
+    with pytest.raises(ValueError, match="has no 'success_typo'"):
+        table(cells, None, [0.8], column="success_typo")
 
 
 def test_hand_mpc_limits_compare_on_hand_made_demo_files(tmp_path, native_envs, capsys):
