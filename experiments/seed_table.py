@@ -8,9 +8,9 @@ more uncertain the queried failures were than those scored and passed over (the 
 over the evaluations whose chunk queried, of ``conf_queried / conf_not_queried``). Values
 per seed are joined by " / " in seed order, then the mean ± SD (population SD, as the
 sweep's tables) where every seed has one. ``--column success_unseen`` reads the held-out
-goals' success of a ``--goal_split`` run in place of ``success_rate``. ``--lifted Z`` adds the share of each seed's
-queried goals whose height is above Z (fetch_pick_place lifts half of its goals off the
-table, whose goals lie at z = 0.42489: ``--lifted 0.435``).
+goals' success of a ``--goal_split`` run in place of ``success_rate``. ``--lifted Z``
+adds the share of each seed's queried goals whose height is above Z (fetch_pick_place
+lifts half of its goals off the table, whose goals lie at z = 0.42489: ``--lifted 0.435``).
 
     python -m experiments.seed_table experiments/results/sweeps/paced_fetch_push --at 304000 --to 0.5 0.8
 """

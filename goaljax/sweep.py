@@ -934,6 +934,11 @@ def last_row(d: str) -> typing.Optional[dict]:
     return json.loads(rows[-1]) if rows else None
 
 
+def total_steps(s: Step) -> int:
+    """The env steps per seed that program ``s`` runs to (``Spec.argv`` always names them)."""
+    return int(s.argv[s.argv.index("--total_env_steps") + 1])
+
+
 def trained_minutes(out: str, steps: list) -> dict:
     """Program key -> the wall minutes of its finished programs that were trained (not
     reused), read from their last metrics row: one entry per seed of a split cell."""
@@ -958,10 +963,9 @@ def estimate_minutes(s: Step, took: dict) -> typing.Optional[float]:
     if not pool:
         return None
     per = sum(pool) / len(pool)
-    if s.action == "resume" and "--total_env_steps" in s.argv:
+    if s.action == "resume":
         row = last_row(s.d)
-        total = int(s.argv[s.argv.index("--total_env_steps") + 1])
-        per *= max(0.0, 1 - (row["env_steps"] if row else 0) / total)
+        per *= max(0.0, 1 - (row["env_steps"] if row else 0) / total_steps(s))
     return per
 
 
@@ -979,14 +983,14 @@ def status(out: str, steps: list) -> str:
         if holder is None:
             left[s.action] = left.get(s.action, 0) + 1
             continue
-        total = int(s.argv[s.argv.index("--total_env_steps") + 1]) if "--total_env_steps" in s.argv else None
+        total = total_steps(s)
         row = last_row(s.d)
         at = row["env_steps"] if row else 0
         pace = ""
-        if row and row.get("wall_s") and total:
+        if row and row.get("wall_s"):
             rate = at / row["wall_s"]
             pace = f" at {rate:,.0f} env steps/s, ~{(total - at) / rate / 60:.0f} min left"
-        running.append(f"  running  {s.key}{seed}: {at:,} of {total or '?':,} env steps{pace} "
+        running.append(f"  running  {s.key}{seed}: {at:,} of {total:,} env steps{pace} "
                        f"(PID {holder if holder > 0 else 'unknown'})")
     n_done = sum(s.action == "done" for s in steps)
     lines = [f"{len(steps)} program(s): {n_done} done, {len(running)} running, {sum(left.values())} to do"

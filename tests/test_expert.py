@@ -101,6 +101,7 @@ def test_a_built_package_ships_every_expert_file(tmp_path):
     for mod in ("goaljax/train.py", "goaljax/envs/fetch.py", "goaljax/envs/hand_reach_demo.npz"):
         assert mod in built, mod
 
+
 @pytest.mark.timeout(600)
 @pytest.mark.parametrize("task", ["fetch_reach", "fetch_push", "fetch_pick_place", "fetch_slide", "hand_reach",
                                   "hand_block", "hand_egg", "hand_pen", "point2d"])
