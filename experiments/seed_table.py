@@ -97,6 +97,12 @@ def cell_stats(runs, at, tos, lifted=None, column="success_rate") -> list[tuple]
     return sorted(out, key=lambda x: x[0])
 
 
+def cell_order(name: str) -> list:
+    """Sort key of a cell name whose numbers compare as numbers (query_budget=5 before 10)."""
+    parts = re.split(r"(\d+(?:\.\d+)?(?:e-?\d+)?)", name)  # text, number, text, ...: alike at each index
+    return [float(t) if i % 2 else t for i, t in enumerate(parts)]
+
+
 def joined(vals, fmt) -> str:
     s = " / ".join("—" if v is None else fmt(v) for v in vals)
     got = [v for v in vals if v is not None]
@@ -115,7 +121,7 @@ def table(cells: dict, at, tos, lifted=None, column="success_rate") -> str:
                                                   "C queried / not (median)"] \
         + ([f"queried goals above z = {lifted:g}"] if lifted is not None else [])
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for cell, runs in sorted(cells.items()):
+    for cell, runs in sorted(cells.items(), key=lambda kv: cell_order(kv[0])):
         st = cell_stats(runs, at, tos, lifted, column)
         if not st:
             continue

@@ -228,6 +228,16 @@ def test_seed_table_on_a_hand_made_sweep(tmp_path):
         table(cells, None, [0.8], column="success_typo")
 
 
+def test_seed_table_orders_cells_by_their_numbers():
+    """Rows follow the grid's values as numbers: budget 5 before 10 and 50, 1e-3 before 0.003."""
+    from experiments.seed_table import cell_order
+
+    names = ["t__query_budget=50", "t__query_budget=5", "t__query_budget=10", "t__lambda2=0.003", "t__lambda2=1e-3"]
+    assert sorted(names, key=cell_order) == ["t__lambda2=1e-3", "t__lambda2=0.003", "t__query_budget=5",
+                                             "t__query_budget=10", "t__query_budget=50"]
+    assert sorted(names) != sorted(names, key=cell_order)  # plain string order puts 10 before 5
+
+
 def test_hand_mpc_limits_compare_on_hand_made_demo_files(tmp_path, native_envs, capsys):
     """--compare reads two demo files on the goals they share: the goals each met, the
     thresholds met, and a file toward other goals is a one-line error."""
