@@ -1,7 +1,9 @@
 """``python -m goaljax.plot D1 [D2 ...] -o curves.png``: eval success vs env steps,
 mean ± SD over the seeds of each run directory, one line per run. ``--column NAME``
 plots another column of ``metrics.jsonl`` instead, e.g. ``eval_pos_met`` (how often a
-hand manipulation episode ends within the position threshold) or ``eval_distance``.
+hand manipulation episode ends within the position threshold) or ``eval_distance``
+(seeds or runs that do not log it, such as a run from before it was logged, are left out,
+each run with a line saying so).
 
 ``--coverage``: instead, a heatmap per run of the goals GoAL queried (``queries.jsonl``,
 first two goal coordinates, all seeds pooled): the paper's Fig. 6 on point2d.
@@ -23,18 +25,21 @@ import sys
 from collections import defaultdict
 
 
-def load(d: str, column: str = "success_rate"):
-    """[(env_steps, [``column`` of each seed]), ...] sorted by steps."""
+def load(d: str, column: str = "success_rate", skip_missing: bool = False):
+    """[(env_steps, [``column`` of each seed]), ...] sorted by steps (``skip_missing``: of
+    the rows that log it; see ``load_records``)."""
     by_step = defaultdict(list)
-    for rows in load_records(d, column).values():
+    for rows in load_records(d, column, skip_missing).values():
         for step, y, _ in rows:
             by_step[step].append(y)
     return sorted(by_step.items())
 
 
-def load_records(d: str, column: str = "success_rate"):
+def load_records(d: str, column: str = "success_rate", skip_missing: bool = False):
     """{seed: [(env_steps, success, queries_used or None), ...]} sorted by steps; success is
-    ``column`` (success_rate, or success_unseen of a --goal_split run)."""
+    ``column`` (success_rate, or success_unseen of a --goal_split run). A row without
+    ``column`` is an error, or with ``skip_missing`` left out (a seed none of whose rows has
+    it is then absent: a run reused from before the column was logged)."""
     path = os.path.join(d, "metrics.jsonl")
     if not os.path.isfile(path):
         raise FileNotFoundError(f"{d}: no metrics.jsonl (not a goaljax run directory)")
@@ -43,6 +48,8 @@ def load_records(d: str, column: str = "success_rate"):
         if line.strip():
             r = json.loads(line)
             if column not in r:
+                if skip_missing:
+                    continue
                 raise ValueError(f"{d}: its metrics.jsonl has no {column!r} (columns: {', '.join(sorted(r))})")
             out[r["seed"]][r["env_steps"]] = (r[column], r.get("queries_used"))
     return {k: [(s, *v[s]) for s in sorted(v)] for k, v in sorted(out.items())}
@@ -188,10 +195,16 @@ def main(argv=None) -> int:
             print(f"error: {e}", file=sys.stderr)
             return 2
         return 0
-    try:
-        data = {d: load(d, a.column) for d in a.runs}
+    try:  # a run (or seed) that does not log the column is left out, with a line saying so
+        data = {d: load(d, a.column, skip_missing=True) for d in a.runs}
     except (FileNotFoundError, ValueError, KeyError) as e:
         print(f"error: {e}", file=sys.stderr)
+        return 2
+    for d in [d for d, rows in data.items() if not rows]:
+        print(f"plot: {d} logs no {a.column!r}: left out of {a.out}", file=sys.stderr)
+        del data[d]
+    if not data:
+        print(f"error: no run given logs {a.column!r} in its metrics.jsonl", file=sys.stderr)
         return 2
     import matplotlib
 

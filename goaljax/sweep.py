@@ -34,7 +34,10 @@ Instead of a grid, explicit cells (per task), each a table of flags that may set
     algo = "goal"
     confidence = "quantile"
 
-and ``[metric] also = ["final_success"]`` adds columns of other metrics to the table.
+and ``[metric] also = ["final_success"]`` adds columns of other metrics to the table;
+``[metric] figures = ["eval_d_pos"]`` draws further ``metrics.jsonl`` columns, each as
+``OUT/curves_<task>_<column>.png`` (a task where every success is zero, such as the hand's,
+is better read by its position error).
 
 Grid values of settings that are numbers inside the compiled graph (``config.BATCHABLE``:
 λ2, the Q-filter's η, t_qry, the demo noise ρ and σ, the query budget and GoAL's relabel
@@ -197,6 +200,7 @@ class Spec:
     column: str = "success_rate"
     explicit: tuple = ()  # [[cells]]: ((flag, value), ...) per cell, instead of the grid
     also: tuple = ()  # further metric kinds tabulated beside ``metric``
+    figures: tuple = ()  # further metrics.jsonl columns drawn, one curves file each
     batch: bool = True  # run the cells of a row that differ only in BATCHABLE flags as one program
     split_seeds: bool = False  # run each seed of a cell as its own program (then merged into the cell)
     reuse: dict = dataclasses.field(default_factory=dict)  # cell key -> a finished run folder standing in for it
@@ -363,6 +367,11 @@ def load_spec(path: str) -> Spec:
     also = metric.get("also", [])
     if not isinstance(also, list) or any(k not in METRICS for k in also):
         raise SpecError(f"metric.also must be a list of metric kinds ({', '.join(METRICS)}), got {also!r}")
+    figures = metric.get("figures", [])
+    if (not isinstance(figures, list)
+            or not all(isinstance(f, str) and f and all(ch.isalnum() or ch == "_" for ch in f) for f in figures)):
+        raise SpecError(f"metric.figures must be a list of metrics.jsonl column names (e.g. [\"eval_d_pos\"]), "
+                        f"got {figures!r}")
     column = metric.get("column", "success_rate")
     if column not in COLUMNS:
         raise SpecError(f"metric.column {column!r}: valid are {', '.join(COLUMNS)}")
@@ -376,7 +385,8 @@ def load_spec(path: str) -> Spec:
                 algo=raw.get("algo"), seeds=raw["seeds"], seed=raw.get("seed", 0),
                 total_env_steps=raw["total_env_steps"], flags=flags, grid=grid, metric=kind, threshold=float(thr),
                 paper=raw.get("paper", {}), column=column,
-                explicit=tuple(tuple(c.items()) for c in explicit), also=tuple(also), batch=raw.get("batch", True),
+                explicit=tuple(tuple(c.items()) for c in explicit), also=tuple(also), figures=tuple(figures),
+                batch=raw.get("batch", True),
                 split_seeds=raw.get("split_seeds", False), reuse=raw.get("reuse", {}))
     if not isinstance(spec.reuse, dict):
         raise SpecError(f"reuse must be a table of cell -> run folder, got {spec.reuse!r}")
@@ -1064,8 +1074,13 @@ def write_outputs(spec: Spec, out: str) -> None:
     for t in spec.tasks:
         dirs = [cell_dir(out, c) for c in spec.cells()
                 if c.task == t and c.key in results and "partial" not in results[c.key]]
-        if dirs:
-            plot.main(dirs + ["-o", os.path.join(out, f"curves_{t}.png"), "--title", f"{spec.name}: {t}"])
+        if not dirs:
+            continue
+        plot.main(dirs + ["-o", os.path.join(out, f"curves_{t}.png"), "--title", f"{spec.name}: {t}",
+                          "--column", spec.column])
+        for col in spec.figures:  # a column the runs do not log: plot says so in one line, the table stands
+            plot.main(dirs + ["-o", os.path.join(out, f"curves_{t}_{col}.png"),
+                              "--title", f"{spec.name}: {t}, {col}", "--column", col])
     print(table(spec, results))
 
 if __name__ == "__main__":

@@ -44,6 +44,8 @@ def write(tmp_path, text, name="s.toml"):
     ("[[cells]]\nn_batches = 2\n[[cells]]\nn_batches = 2\n", "two cells are the same: point2d: n_batches=2"),
     ("[[cells]]\nalgo = \"sac\"\n", "unknown algo 'sac'"),
     ("[metric]\nalso = [\"best\"]\n", "metric.also must be a list of metric kinds"),
+    ("[metric]\nfigures = \"eval_distance\"\n", "metric.figures must be a list of metrics.jsonl column names"),
+    ("[metric]\nfigures = [\"../x\"]\n", "metric.figures must be a list of metrics.jsonl column names"),
 ])
 def test_bad_spec_is_one_line_and_writes_nothing(tmp_path, capsys, extra, msg):
     out = tmp_path / "out"
@@ -93,7 +95,7 @@ def test_a_bad_extends_is_one_line(tmp_path, capsys, files, msg):
 @pytest.mark.timeout(600)
 def test_sweep_runs_every_cell_tabulates_and_a_rerun_does_no_work(tmp_path, capsys, monkeypatch):
     spec = write(tmp_path, BASE + "[grid]\nn_batches = [2, 4]\n[metric]\nkind = \"final_success\"\n"
-                 "[paper]\n\"point2d: n_batches=4\" = 0.5\n")
+                 "figures = [\"eval_distance\", \"eval_d_pos\"]\n[paper]\n\"point2d: n_batches=4\" = 0.5\n")
     out = str(tmp_path / "out")
     assert sweep.main([spec, "--out", out]) == 0
     capsys.readouterr()
@@ -110,10 +112,15 @@ def test_sweep_runs_every_cell_tabulates_and_a_rerun_does_no_work(tmp_path, caps
     table = open(os.path.join(out, "table.md")).read()
     assert "| point2d | n_batches=4 |" in table and table.strip().splitlines()[-1].endswith("| 0.5 |")
     assert os.path.isfile(os.path.join(out, "curves_point2d.png"))
+    # a further column is drawn beside it; one the runs do not log (point2d has no eval_d_pos) is
+    # skipped in one line, and the table still stands
+    assert os.path.isfile(os.path.join(out, "curves_point2d_eval_distance.png"))
+    assert not os.path.exists(os.path.join(out, "curves_point2d_eval_d_pos.png"))
     # a finished sweep rerun trains nothing and writes the same table
     monkeypatch.setattr(train, "main", lambda argv: pytest.fail(f"trained again: {argv}"))
     assert sweep.main([spec, "--out", out]) == 0
-    assert "2 cells (2 done, 0 to run)" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "2 cells (2 done, 0 to run)" in err and "no run given logs 'eval_d_pos'" in err
     assert open(os.path.join(out, "table.md")).read() == table
 
 

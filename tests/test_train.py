@@ -194,6 +194,34 @@ def test_num_seeds_run_in_one_program(tmp_path, capsys):
     assert plot.main([str(tmp_path / "missing"), "-o", out]) == 2
 
 
+def test_plot_column_leaves_out_the_seeds_and_runs_that_do_not_log_it(tmp_path, capsys):
+    """A reused run from before a column was logged: its seeds without it are left out of that
+    column's curve (the others drawn), a run with none is left out in one line, none at all
+    is an error; the tables' loader stays strict."""
+    from goaljax import plot
+
+    def run(name, rows):
+        d = tmp_path / name
+        d.mkdir()
+        (d / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+        return str(d)
+
+    mixed = run("mixed", [{"seed": 0, "env_steps": 10, "success_rate": 0.0},  # seed 0: before eval_d_pos
+                          {"seed": 1, "env_steps": 10, "success_rate": 0.0, "eval_d_pos": 0.04},
+                          {"seed": 1, "env_steps": 20, "success_rate": 0.1, "eval_d_pos": 0.03}])
+    old = run("old", [{"seed": 0, "env_steps": 10, "success_rate": 0.2}])
+    assert plot.load(mixed, "eval_d_pos", skip_missing=True) == [(10, [0.04]), (20, [0.03])]
+    assert plot.load(mixed) == [(10, [0.0, 0.0]), (20, [0.1])]
+    with pytest.raises(ValueError, match="has no 'eval_d_pos'"):
+        plot.load_records(mixed, "eval_d_pos")
+    out = str(tmp_path / "d.png")
+    assert plot.main([mixed, old, "-o", out, "--column", "eval_d_pos"]) == 0
+    assert open(out, "rb").read(4) == b"\x89PNG"
+    assert f"{old} logs no 'eval_d_pos'" in capsys.readouterr().err
+    assert plot.main([old, "-o", str(tmp_path / "e.png"), "--column", "eval_d_pos"]) == 2
+    assert "no run given logs 'eval_d_pos'" in capsys.readouterr().err and not (tmp_path / "e.png").exists()
+
+
 def test_stop_rule_on_hand_made_histories():
     assert train.held({0: [0.9, 0.85, 0.8], 1: [0.1, 0.8, 0.95, 1.0]}, 0.8, 3)
     assert not train.held({0: [0.9, 0.79, 0.9], 1: [0.9, 0.9, 0.9]}, 0.8, 3)  # seed 0 dipped
