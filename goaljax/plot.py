@@ -174,6 +174,8 @@ def main(argv=None) -> int:
     p.add_argument("--title", default=None)
     p.add_argument("--column", default="success_rate",
                    help="the metrics.jsonl column to plot (e.g. eval_pos_met, eval_rot_met, eval_distance)")
+    p.add_argument("--labels", nargs="+", default=None, metavar="LABEL",
+                   help="the curves' legend, one per run (default: each run folder's name)")
     p.add_argument("--coverage", action="store_true", help="heatmap of queried goals (GoAL runs)")
     p.add_argument("--queries", action="store_true", help="queries over training and C of queried vs not (GoAL runs)")
     p.add_argument("--summary", type=float, default=None, metavar="T",
@@ -181,6 +183,9 @@ def main(argv=None) -> int:
     p.add_argument("--bins", type=int, default=10)
     p.add_argument("--extent", type=float, nargs=4, default=[-1, 1, -1, 1], metavar=("X0", "X1", "Y0", "Y1"))
     a = p.parse_args(argv)
+    if a.labels is not None and len(a.labels) != len(a.runs):
+        print(f"error: --labels gives {len(a.labels)} label(s) for {len(a.runs)} run(s): one per run", file=sys.stderr)
+        return 2
     if a.coverage:
         return coverage(a.runs, a.out, a.title, a.bins, a.extent)
     if a.queries:
@@ -195,6 +200,7 @@ def main(argv=None) -> int:
             print(f"error: {e}", file=sys.stderr)
             return 2
         return 0
+    names = dict(zip(a.runs, a.labels or [os.path.basename(os.path.normpath(d)) for d in a.runs]))
     try:  # a run (or seed) that does not log the column is left out, with a line saying so
         data = {d: load(d, a.column, skip_missing=True) for d in a.runs}
     except (FileNotFoundError, ValueError, KeyError) as e:
@@ -218,14 +224,14 @@ def main(argv=None) -> int:
         ys = [np.asarray(v) for _, v in rows]
         m, sd = np.array([y.mean() for y in ys]), np.array([y.std() for y in ys])
         n = max(len(y) for y in ys)
-        ax.plot(x, m, label=f"{os.path.basename(os.path.normpath(d))} ({n} seed{'s' * (n > 1)})")
+        ax.plot(x, m, label=f"{names[d]} ({n} seed{'s' * (n > 1)})")
         ax.fill_between(x, m - sd, m + sd, alpha=0.2)
     ax.set_xlabel("env steps per seed")
     ax.set_ylabel("eval success rate" if a.column == "success_rate" else a.column)
     if a.column in ("success_rate", "success_unseen", "eval_pos_met", "eval_rot_met"):
         ax.set_ylim(-0.02, 1.02)
     ax.grid(alpha=0.3)
-    ax.legend()
+    ax.legend(fontsize="small")
     if a.title:
         ax.set_title(a.title)
     return _save(fig, a.out)

@@ -1057,6 +1057,12 @@ def run_step(spec: Spec, out: str, s: Step, i: int, todo: list, took: list) -> i
     return 0
 
 
+def legend_label(c: Cell) -> str:
+    """A cell's name in a figure's legend: its flags, a file path by its file name."""
+    return ", ".join(f"{k}={os.path.basename(v) if isinstance(v, str) and '/' in v else v}"
+                     for k, v in c.values) or "base"
+
+
 def write_outputs(spec: Spec, out: str) -> None:
     """table.md, results.json and the curves of the cells finished so far (each file
     replaced whole, so a worker reading them never sees half of one)."""
@@ -1072,10 +1078,10 @@ def write_outputs(spec: Spec, out: str) -> None:
     rundir.write_atomic(os.path.join(out, "results.json"),
                       json.dumps({"spec": dataclasses.asdict(spec), "results": results}, indent=1, default=str))
     for t in spec.tasks:
-        dirs = [cell_dir(out, c) for c in spec.cells()
-                if c.task == t and c.key in results and "partial" not in results[c.key]]
-        if not dirs:
+        cells = [c for c in spec.cells() if c.task == t and c.key in results and "partial" not in results[c.key]]
+        if not cells:
             continue
+        dirs = [cell_dir(out, c) for c in cells] + ["--labels"] + [legend_label(c) for c in cells]
         plot.main(dirs + ["-o", os.path.join(out, f"curves_{t}.png"), "--title", f"{spec.name}: {t}",
                           "--column", spec.column])
         for col in spec.figures:  # a column the runs do not log: plot says so in one line, the table stands

@@ -124,6 +124,12 @@ def test_sweep_runs_every_cell_tabulates_and_a_rerun_does_no_work(tmp_path, caps
     assert open(os.path.join(out, "table.md")).read() == table
 
 
+def test_legend_label_names_a_file_by_its_name():
+    c = sweep.Cell("hand_block", (("algo", "ddpg_demo"), ("demos", "experiments/results/d/hand_block.npz"), ("lambda2", 1.0)))
+    assert sweep.legend_label(c) == "algo=ddpg_demo, demos=hand_block.npz, lambda2=1.0"
+    assert sweep.legend_label(sweep.Cell("point2d", ())) == "base"
+
+
 def test_metrics_of_a_seed_by_hand():
     rows = [(100, 0.1), (200, 0.85), (300, 0.7), (400, 0.9), (500, 0.95), (600, 0.9)]
     assert sweep.seed_value(rows, "final_success", 0) == 0.9

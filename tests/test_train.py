@@ -220,6 +220,9 @@ def test_plot_column_leaves_out_the_seeds_and_runs_that_do_not_log_it(tmp_path, 
     assert f"{old} logs no 'eval_d_pos'" in capsys.readouterr().err
     assert plot.main([old, "-o", str(tmp_path / "e.png"), "--column", "eval_d_pos"]) == 2
     assert "no run given logs 'eval_d_pos'" in capsys.readouterr().err and not (tmp_path / "e.png").exists()
+    assert plot.main([mixed, old, "--labels", "a", "b", "-o", str(tmp_path / "f.png")]) == 0
+    assert plot.main([mixed, old, "--labels", "a", "-o", str(tmp_path / "g.png")]) == 2
+    assert "--labels gives 1 label(s) for 2 run(s)" in capsys.readouterr().err and not (tmp_path / "g.png").exists()
 
 
 def test_stop_rule_on_hand_made_histories():
