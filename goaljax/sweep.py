@@ -1059,8 +1059,8 @@ def run_step(spec: Spec, out: str, s: Step, i: int, todo: list, took: list) -> i
 
 def legend_label(c: Cell) -> str:
     """A cell's name in a figure's legend: its flags, a file path by its file name."""
-    return ", ".join(f"{k}={os.path.basename(v) if isinstance(v, str) and '/' in v else v}"
-                     for k, v in c.values) or "base"
+    short = lambda v: os.path.basename(v) if isinstance(v, str) and "/" in v else v
+    return dataclasses.replace(c, values=tuple((k, short(v)) for k, v in c.values)).label
 
 
 def write_outputs(spec: Spec, out: str) -> None:
@@ -1082,11 +1082,11 @@ def write_outputs(spec: Spec, out: str) -> None:
         if not cells:
             continue
         dirs = [cell_dir(out, c) for c in cells] + ["--labels"] + [legend_label(c) for c in cells]
-        plot.main(dirs + ["-o", os.path.join(out, f"curves_{t}.png"), "--title", f"{spec.name}: {t}",
-                          "--column", spec.column])
-        for col in spec.figures:  # a column the runs do not log: plot says so in one line, the table stands
-            plot.main(dirs + ["-o", os.path.join(out, f"curves_{t}_{col}.png"),
-                              "--title", f"{spec.name}: {t}, {col}", "--column", col])
+        # the tabulated column, then each further one (one the runs do not log: plot says so in
+        # one line, the table stands)
+        for col, name, title in [(spec.column, f"curves_{t}.png", f"{spec.name}: {t}")] + [
+                (col, f"curves_{t}_{col}.png", f"{spec.name}: {t}, {col}") for col in spec.figures]:
+            plot.main(dirs + ["-o", os.path.join(out, name), "--title", title, "--column", col])
     print(table(spec, results))
 
 if __name__ == "__main__":
