@@ -61,7 +61,7 @@ checkpoints (a checkpoint holds the replay buffer, ~100 MB per seed; metrics are
 ``--programs N`` trains at most N programs in the process and then stops, so a worker
 can be fitted to the time left (the same command later goes on); ``--time_limit S``
 starts only the programs that the pace seen (``estimate_minutes``) says end within S
-seconds; ``--status`` says how many programs are done, running and left, and how long
+seconds (``--untimed_minutes M`` is the pace assumed while none has been timed); ``--status`` says how many programs are done, running and left, and how long
 the trained ones took.
 
 Several workers can share one sweep: run the same command in two shells on one host
@@ -847,7 +847,11 @@ def main(argv=None) -> int:
     p.add_argument("--time_limit", type=float, default=None, metavar="S",
                    help="seconds: start no program that the pace seen (its cell's trained seeds, else every "
                         "trained program; --status) says would not end within S of this command's start; "
-                        "one not yet timed starts. A program started runs to its end")
+                        "one not yet timed starts (unless --untimed_minutes). A program started runs to its end")
+    p.add_argument("--untimed_minutes", type=float, default=None, metavar="M",
+                   help="with --time_limit: the minutes a program is taken to need while none of this sweep's "
+                        "has been timed (e.g. a like sweep's pace from its --status), so that a sweep not yet "
+                        "timed starts nothing that would run past the limit")
     a = p.parse_args(argv)
     t_start = time.time()
     if a.programs is not None and a.programs < 1:
@@ -855,6 +859,11 @@ def main(argv=None) -> int:
         return 2
     if a.time_limit is not None and not a.time_limit > 0:
         print(f"error: --time_limit must be positive (seconds), got {a.time_limit:g}", file=sys.stderr)
+        return 2
+    if a.untimed_minutes is not None and (a.time_limit is None or not a.untimed_minutes > 0):
+        print("error: --untimed_minutes needs --time_limit and must be positive (minutes), got "
+              f"{a.untimed_minutes:g}" + ("" if a.time_limit is not None else " without --time_limit"),
+              file=sys.stderr)
         return 2
     try:
         spec = load_spec(a.spec)
@@ -886,10 +895,12 @@ def main(argv=None) -> int:
                   "another run of the same command", file=sys.stderr, flush=True)
             break
         if a.time_limit is not None and s.action in ("run", "resume", "restart"):
-            est = estimate_minutes(s, trained_minutes(out, steps))
+            took_min = trained_minutes(out, steps)
+            est = estimate_minutes(s, took_min, a.untimed_minutes)
             left_s = a.time_limit - (time.time() - t_start)
             if est is not None and est * 60 > left_s:
-                print(f"[{i + 1}/{len(todo)}] {s.key}{seed}: not started, ~{est:.0f} min at the pace seen and "
+                pace = "at the pace seen" if took_min else "at --untimed_minutes"
+                print(f"[{i + 1}/{len(todo)}] {s.key}{seed}: not started, ~{est:.0f} min {pace} and "
                       f"{max(left_s, 0) / 60:.0f} min left of --time_limit", file=sys.stderr, flush=True)
                 no_time += 1
                 continue
@@ -965,14 +976,15 @@ def trained_minutes(out: str, steps: list) -> dict:
     return took
 
 
-def estimate_minutes(s: Step, took: dict) -> typing.Optional[float]:
+def estimate_minutes(s: Step, took: dict, untimed: typing.Optional[float] = None) -> typing.Optional[float]:
     """How long program ``s`` should take, from ``trained_minutes``: the mean of its own
-    cell's trained seeds, else of every trained program; for a resume, the share of its
-    env steps still to run. None before any program was timed."""
+    cell's trained seeds, else of every trained program, else ``untimed`` (minutes the
+    caller assumes a program takes); for a resume, the share of its env steps still to
+    run. None before any program was timed and without ``untimed``."""
     pool = took.get(s.key) or [m for ms in took.values() for m in ms]
-    if not pool:
+    if not pool and untimed is None:
         return None
-    per = sum(pool) / len(pool)
+    per = sum(pool) / len(pool) if pool else untimed
     if s.action == "resume":
         row = last_row(s.d)
         per *= max(0.0, 1 - (row["env_steps"] if row else 0) / total_steps(s))

@@ -677,3 +677,30 @@ def test_time_limit_starts_only_the_programs_the_pace_seen_fits(tmp_path, capsys
         assert capsys.readouterr().err.strip().splitlines()[-1] == \
             f"error: --time_limit must be positive (seconds), got {float(bad):g}"
     assert started == second   # nothing started by the refused commands
+
+
+@pytest.mark.timeout(120)
+def test_untimed_minutes_keeps_a_sweep_never_timed_within_the_time_limit(tmp_path, capsys, monkeypatch):
+    """Without a timed program --time_limit starts one; --untimed_minutes is the pace assumed
+    then, the pace seen replaces it once a program is
+    timed, and it is refused without --time_limit or when not positive."""
+    started = []
+    monkeypatch.setattr(train, "main", lambda argv: started.append(argv[argv.index("--logdir") + 1]) or 1)
+    spec_path = write(tmp_path, "split_seeds = true\n" + BASE + "[grid]\nn_batches = [2, 4]\n")
+    out = str(tmp_path / "out")
+    steps = sweep.plan(sweep.load_spec(spec_path), out)
+    assert sweep.main([spec_path, "--out", out, "--time_limit", "60", "--untimed_minutes", "30"]) == 0
+    err = capsys.readouterr().err
+    assert started == [] and err.count(": not started, ~30 min at --untimed_minutes and 1 min left") == 4, err
+    assert sweep.main([spec_path, "--out", out, "--time_limit", str(40 * 60), "--untimed_minutes", "30"]) == 1
+    assert len(started) == 4, started   # 30 min fits 40, every program
+    started.clear()
+    finish_program(steps[0], 50 * 60.0)  # timed now: 50 min, longer than the limit, whatever M says
+    assert sweep.main([spec_path, "--out", out, "--time_limit", str(40 * 60), "--untimed_minutes", "30"]) == 0
+    assert started == [] and "~50 min at the pace seen" in capsys.readouterr().err
+    for argv, why in ((["--untimed_minutes", "30"], "30 without --time_limit"),
+                      (["--time_limit", "60", "--untimed_minutes", "0"], "0")):
+        assert sweep.main([spec_path, "--out", out] + argv) == 2
+        assert capsys.readouterr().err.strip().splitlines()[-1] == \
+            f"error: --untimed_minutes needs --time_limit and must be positive (minutes), got {why}"
+    assert started == []
