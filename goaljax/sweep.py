@@ -61,8 +61,9 @@ checkpoints (a checkpoint holds the replay buffer, ~100 MB per seed; metrics are
 ``--programs N`` trains at most N programs in the process and then stops, so a worker
 can be fitted to the time left (the same command later goes on); ``--time_limit S``
 starts only the programs that the pace seen (``estimate_minutes``) says end within S
-seconds (``--untimed_minutes M`` is the pace assumed while none has been timed); ``--status`` says how many programs are done, running and left, and how long
-the trained ones took.
+seconds (``--untimed_minutes M`` is the pace assumed while none has been timed);
+``--status`` says how many programs are done, running and left, and how long the
+trained ones took.
 
 Several workers can share one sweep: run the same command in two shells on one host
 (``flock`` across machines depends on the file system). Each worker takes the programs

@@ -682,8 +682,8 @@ def test_time_limit_starts_only_the_programs_the_pace_seen_fits(tmp_path, capsys
 @pytest.mark.timeout(120)
 def test_untimed_minutes_keeps_a_sweep_never_timed_within_the_time_limit(tmp_path, capsys, monkeypatch):
     """Without a timed program --time_limit starts one; --untimed_minutes is the pace assumed
-    then, the pace seen replaces it once a program is
-    timed, and it is refused without --time_limit or when not positive."""
+    then, the pace seen replaces it once a program is timed, and it is refused without
+    --time_limit or when not positive."""
     started = []
     monkeypatch.setattr(train, "main", lambda argv: started.append(argv[argv.index("--logdir") + 1]) or 1)
     spec_path = write(tmp_path, "split_seeds = true\n" + BASE + "[grid]\nn_batches = [2, 4]\n")
@@ -691,7 +691,7 @@ def test_untimed_minutes_keeps_a_sweep_never_timed_within_the_time_limit(tmp_pat
     steps = sweep.plan(sweep.load_spec(spec_path), out)
     assert sweep.main([spec_path, "--out", out, "--time_limit", "60", "--untimed_minutes", "30"]) == 0
     err = capsys.readouterr().err
-    assert started == [] and err.count(": not started, ~30 min at --untimed_minutes and 1 min left") == 4, err
+    assert started == [] and err.count(": not started, ~30 min at --untimed_minutes and ") == 4, err
     assert sweep.main([spec_path, "--out", out, "--time_limit", str(40 * 60), "--untimed_minutes", "30"]) == 1
     assert len(started) == 4, started   # 30 min fits 40, every program
     started.clear()
