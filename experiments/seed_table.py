@@ -27,7 +27,7 @@ import statistics
 import sys
 
 from goaljax import rundir
-from goaljax.plot import first_reach, load_records
+from goaljax.plot import first_reach, load_records, run_name
 from goaljax.sweep import DONE
 
 
@@ -43,7 +43,7 @@ def seed_runs(paths: list[str], partial: bool = False) -> dict:
                 continue
             if sweep and not partial and not os.path.isfile(os.path.join(r, DONE)):
                 continue
-            name = os.path.basename(os.path.normpath(r))
+            name = run_name(r)
             m = re.fullmatch(r"(.*)__seed=(\d+)", name)
             cell, seed = (m.group(1), int(m.group(2))) if m else (name, None)
             if m and os.path.isdir(os.path.join(os.path.dirname(r), cell)):

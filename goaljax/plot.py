@@ -25,6 +25,11 @@ import sys
 from collections import defaultdict
 
 
+def run_name(d: str) -> str:
+    """A run folder's name in tables, legends and titles: its last path component."""
+    return os.path.basename(os.path.normpath(d))
+
+
 def load(d: str, column: str = "success_rate", skip_missing: bool = False):
     """[(env_steps, [``column`` of each seed]), ...] sorted by steps (``skip_missing``: of
     the rows that log it; see ``load_records``)."""
@@ -67,7 +72,7 @@ def first_reach(rows, t: float):
 
 def summary(runs, t: float) -> str:
     recs = {d: load_records(d) for d in runs}
-    lines = [f"| run | seeds | env steps to {t:g}, per seed | mean over seeds reaches {t:g} at | vs {os.path.basename(os.path.normpath(runs[0]))} "
+    lines = [f"| run | seeds | env steps to {t:g}, per seed | mean over seeds reaches {t:g} at | vs {run_name(runs[0])} "
              "| last eval (env steps): success per seed | queries used |", "|---|---|---|---|---|---|---|"]
     base = None
     for i, (d, by_seed) in enumerate(recs.items()):
@@ -83,7 +88,7 @@ def summary(runs, t: float) -> str:
         fin = " / ".join(f"{r[last]:.2f}" for r in rates) if last else "—"
         q = [r[-1][2] for r in by_seed.values()]
         qs = " / ".join(str(x) for x in q) if all(x is not None for x in q) else "—"
-        lines.append(f"| {os.path.basename(os.path.normpath(d))} | {len(by_seed)} | {per} | {fmt(m)} | {ratio} "
+        lines.append(f"| {run_name(d)} | {len(by_seed)} | {per} | {fmt(m)} | {ratio} "
                      f"| ({last:,}) {fin} | {qs} |")
     return "\n".join(lines)
 
@@ -118,7 +123,7 @@ def queries(runs, out: str, title) -> int:
 
     fig, axes = plt.subplots(2, len(runs), figsize=(4.5 * len(runs), 6.5), squeeze=False)
     for j, d in enumerate(runs):
-        name = os.path.basename(os.path.normpath(d))
+        name = run_name(d)
         ax = axes[0, j]
         for seed, recs in spent[d].items():
             ax.step([0] + [s for s, *_ in recs], [0] + [q or 0 for *_, q in recs], where="post", label=f"seed {seed}")
@@ -162,7 +167,7 @@ def coverage(runs, out: str, title, bins: int, extent) -> int:
         h, _, _ = np.histogram2d(g[:, 0], g[:, 1], bins=bins, range=[extent[:2], extent[2:]])
         im = ax.imshow(h.T, origin="lower", extent=extent, cmap="viridis")
         covered = (h > 0).mean()
-        ax.set_title(f"{os.path.basename(os.path.normpath(d))}\n{len(g)} queries, {covered:.0%} of cells", fontsize=9)
+        ax.set_title(f"{run_name(d)}\n{len(g)} queries, {covered:.0%} of cells", fontsize=9)
         fig.colorbar(im, ax=ax, fraction=0.046)
     return _save(fig, out, title)
 
@@ -200,7 +205,7 @@ def main(argv=None) -> int:
             print(f"error: {e}", file=sys.stderr)
             return 2
         return 0
-    names = dict(zip(a.runs, a.labels or [os.path.basename(os.path.normpath(d)) for d in a.runs]))
+    names = dict(zip(a.runs, a.labels or [run_name(d) for d in a.runs]))
     try:  # a run (or seed) that does not log the column is left out, with a line saying so
         data = {d: load(d, a.column, skip_missing=True) for d in a.runs}
     except (FileNotFoundError, ValueError, KeyError) as e:
