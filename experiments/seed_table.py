@@ -11,8 +11,14 @@ sweep's tables) where every seed has one. ``--column success_unseen`` reads the 
 goals' success of a ``--goal_split`` run in place of ``success_rate``. ``--lifted Z``
 adds the share of each seed's queried goals whose height is above Z (fetch_pick_place
 lifts half of its goals off the table, whose goals lie at z = 0.42489: ``--lifted 0.435``).
+``--against FLAG=VALUE`` adds, for each cell, its final success and mean of the last three
+minus those of the cell that differs from it only in FLAG being VALUE, seed by seed (a
+seed keeps its initial networks and env stream across a sweep's cells, so the paired
+differences leave out how hard each seed's draw is), then their mean ± SD and on how many
+seeds the cell is the higher.
 
     python -m experiments.seed_table experiments/results/sweeps/paced_fetch_push --at 304000 --to 0.5 0.8
+    python -m experiments.seed_table experiments/results/sweeps/table1_relabel_window_fetch_push --against relabel_window=0.5
 """
 
 from __future__ import annotations
@@ -113,16 +119,53 @@ def joined(vals, fmt) -> str:
     return s
 
 
-def table(cells: dict, at, tos, lifted=None, column="success_rate") -> str:
+def reference(cell: str, against: str) -> str | None:
+    """The name of the cell that differs from ``cell`` only in FLAG=VALUE (``against``);
+    None when ``cell`` does not set FLAG."""
+    flag = against.split("=", 1)[0]
+    parts = cell.split("__")
+    hit = [i for i, p in enumerate(parts) if p.split("=", 1)[0] == flag and "=" in p]
+    if not hit:
+        return None
+    parts[hit[0]] = against
+    return "__".join(parts)
+
+
+def same_value(a: str, b: str) -> bool:
+    """Two spellings of a flag's value are the same value (3 and 3.0; off and off)."""
+    try:
+        return float(a) == float(b)
+    except ValueError:
+        return a == b
+
+
+def paired(st, ref_st, key) -> str:
+    """Seed-by-seed ``key`` of a cell minus its reference's, on the seeds both have: the
+    differences, their mean ± SD and on how many of them the cell is the higher."""
+    ref = {k: s[key] for k, s in ref_st}
+    d = [round(s[key] - ref[k], 2) + 0.0 for k, s in st if k in ref]  # + 0.0: no "-0.00"
+    if not d:
+        return "—"
+    out = " / ".join(f"{v:+.2f}" for v in d)
+    if len(d) > 1:
+        mean = sum(d) / len(d)
+        sd = math.sqrt(sum((v - mean) ** 2 for v in d) / len(d))
+        out += f" ({round(mean, 2) + 0.0:+.2f} ± {sd:.2f})"
+    return out + f", higher on {sum(v > 0 for v in d)} of {len(d)}"
+
+
+def table(cells: dict, at, tos, lifted=None, column="success_rate", against: str | None = None) -> str:
     pct = lambda v: f"{v:.2f}"
     steps = lambda v: f"{v:,.0f}"
     head = ["cell", "seeds", "final success", "mean of last 3"] + ([f"at {at:,}"] if at is not None else []) \
         + [f"env steps to {t:g}" for t in tos] + ["queries used", "last query at", "demos missed",
                                                   "C queried / not (median)"] \
-        + ([f"queried goals above z = {lifted:g}"] if lifted is not None else [])
+        + ([f"queried goals above z = {lifted:g}"] if lifted is not None else []) \
+        + ([f"final − at {against}, per seed", f"last 3 − at {against}, per seed"] if against else [])
+    stats = {cell: cell_stats(runs, at, tos, lifted, column) for cell, runs in cells.items()}
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for cell, runs in sorted(cells.items(), key=lambda kv: cell_order(kv[0])):
-        st = cell_stats(runs, at, tos, lifted, column)
+        st = stats[cell]
         if not st:
             continue
         col = lambda f: [f(s) for _, s in st]
@@ -136,6 +179,12 @@ def table(cells: dict, at, tos, lifted=None, column="success_rate") -> str:
                 str(sum(s["missed"] for _, s in st)), joined(col(lambda s: s["c_ratio"]), pct)]
         if lifted is not None:
             row.append(joined(col(lambda s: s["lifted"]), pct))
+        if against:
+            ref = reference(cell, against)
+            if ref == cell:
+                row += ["(the reference)"] * 2
+            else:
+                row += [paired(st, stats[ref], key) if stats.get(ref) else "—" for key in ("final", "last3")]
         lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines)
 
@@ -150,15 +199,26 @@ def main(argv=None) -> int:
                     help="also the share of queried goals above height Z (pick and place: 0.435)")
     ap.add_argument("--column", default="success_rate",
                     help="the success to read: success_rate, or success_unseen (a --goal_split run's held-out goals)")
+    ap.add_argument("--against", default=None, metavar="FLAG=VALUE",
+                    help="also each cell minus the cell that differs only in FLAG=VALUE, seed by seed (e.g. relabel_window=0.5)")
     a = ap.parse_args(argv)
+    if a.against is not None and not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*=[^_\s]\S*", a.against):
+        ap.error(f"--against {a.against!r}: expected FLAG=VALUE as in the cell names, e.g. relabel_window=0.5")
     for p in a.paths:
         if not os.path.isdir(p):
             ap.error(f"{p}: not a folder")
     cells = seed_runs(a.paths, a.partial)
     if not cells:
         ap.error("no run folders (with metrics.jsonl) under " + ", ".join(a.paths))
+    if a.against is not None:
+        flag, value = a.against.split("=", 1)
+        seen = sorted({p for c in cells for p in c.split("__") if p.split("=", 1)[0] == flag}, key=cell_order)
+        same = [p for p in seen if same_value(p.split("=", 1)[1], value)]
+        if not same:
+            ap.error(f"--against {a.against}: no cell has it; the cells have " + (", ".join(seen) or f"no {flag}"))
+        a.against = same[0]  # as the cell names spell it (lambda2=3 -> lambda2=3.0)
     try:
-        print(table(cells, a.at, a.to, a.lifted, a.column))
+        print(table(cells, a.at, a.to, a.lifted, a.column, a.against))
     except ValueError as e:  # a run without the column: its folder and the columns it has
         ap.error(str(e))
     return 0

@@ -228,6 +228,41 @@ def test_seed_table_on_a_hand_made_sweep(tmp_path):
         table(cells, None, [0.8], column="success_typo")
 
 
+def test_seed_table_pairs_each_cell_with_its_reference_seed_by_seed(tmp_path, capsys):
+    """--against N=0.5: each cell minus the cell that differs only in N, on the seeds both
+    have, within its own confidence; the reference row says so; a value no cell has, or
+    a malformed one, is a one-line error naming what the cells have."""
+    import json
+
+    from experiments.seed_table import main, seed_runs, table
+
+    def run(name, seed, ys):
+        d = tmp_path / "cells" / f"{name}__seed={seed}"
+        d.mkdir(parents=True)
+        (d / "metrics.jsonl").write_text("".join(json.dumps(
+            {"seed": seed, "env_steps": 1000 * (i + 1), "success_rate": y}) + "\n" for i, y in enumerate(ys)))
+        (d / "sweep_done.json").write_text("{}")
+
+    run("t__confidence=bayesian__N=0.5", 0, [0.2, 0.4, 0.6])
+    run("t__confidence=bayesian__N=0.5", 1, [0.5, 0.7, 0.9])
+    run("t__confidence=bayesian__N=1.0", 0, [0.3, 0.5, 0.8])  # final +0.2, last 3 +0.1333
+    run("t__confidence=bayesian__N=1.0", 1, [0.5, 0.6, 0.8])  # final -0.1, last 3 -0.0667
+    run("t__confidence=bayesian__N=1.0", 2, [0.9, 0.9, 0.9])  # no reference at seed 2: left out
+    run("t__confidence=quantile__N=1.0", 0, [0.0, 0.0, 0.1])  # no quantile reference at all
+    rows = table(seed_runs([str(tmp_path)]), None, [0.8], against="N=0.5").splitlines()
+    assert rows[0].endswith("| final − at N=0.5, per seed | last 3 − at N=0.5, per seed |")
+    ref, b1, q1 = rows[2:]
+    assert ref.endswith("| (the reference) | (the reference) |")
+    assert b1.endswith("| +0.20 / -0.10 (+0.05 ± 0.15), higher on 1 of 2 | +0.13 / -0.07 (+0.03 ± 0.10), higher on 1 of 2 |")
+    assert q1.endswith("| — | — |")
+    assert main([str(tmp_path), "--against", "N=0.50"]) == 0  # 0.50 is the cells' 0.5
+    assert "(the reference)" in capsys.readouterr().out
+    for bad, says in (["N=0.75", "no cell has it; the cells have N=0.5, N=1.0"], ["N", "expected FLAG=VALUE"]):
+        with pytest.raises(SystemExit):
+            main([str(tmp_path), "--against", bad])
+        assert says in capsys.readouterr().err
+
+
 def test_seed_table_orders_cells_by_their_numbers():
     """Rows follow the grid's values as numbers: budget 5 before 10 and 50, 1e-3 before 0.003."""
     from experiments.seed_table import cell_order
