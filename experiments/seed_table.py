@@ -109,12 +109,17 @@ def cell_order(name: str) -> list:
     return [float(t) if i % 2 else t for i, t in enumerate(parts)]
 
 
+def mean_sd(vals) -> tuple[float, float]:
+    """Mean and population SD (as the sweep's tables)."""
+    mean = sum(vals) / len(vals)
+    return mean, math.sqrt(sum((v - mean) ** 2 for v in vals) / len(vals))
+
+
 def joined(vals, fmt) -> str:
     s = " / ".join("—" if v is None else fmt(v) for v in vals)
     got = [v for v in vals if v is not None]
     if len(got) == len(vals) > 1:
-        mean = sum(got) / len(got)
-        sd = math.sqrt(sum((v - mean) ** 2 for v in got) / len(got))
+        mean, sd = mean_sd(got)
         s += f" ({fmt(mean)} ± {fmt(sd)})"
     return s
 
@@ -148,8 +153,7 @@ def paired(st, ref_st, key) -> str:
         return "—"
     out = " / ".join(f"{v:+.2f}" for v in d)
     if len(d) > 1:
-        mean = sum(d) / len(d)
-        sd = math.sqrt(sum((v - mean) ** 2 for v in d) / len(d))
+        mean, sd = mean_sd(d)
         out += f" ({round(mean, 2) + 0.0:+.2f} ± {sd:.2f})"
     return out + f", higher on {sum(v > 0 for v in d)} of {len(d)}"
 
