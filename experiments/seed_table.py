@@ -124,12 +124,17 @@ def joined(vals, fmt) -> str:
     return s
 
 
+def sets(part: str, flag: str) -> bool:
+    """A cell name's ``__``-separated part is ``flag=value``."""
+    return "=" in part and part.split("=", 1)[0] == flag
+
+
 def reference(cell: str, against: str) -> str | None:
     """The name of the cell that differs from ``cell`` only in FLAG=VALUE (``against``);
     None when ``cell`` does not set FLAG."""
     flag = against.split("=", 1)[0]
     parts = cell.split("__")
-    hit = [i for i, p in enumerate(parts) if p.split("=", 1)[0] == flag and "=" in p]
+    hit = [i for i, p in enumerate(parts) if sets(p, flag)]
     if not hit:
         return None
     parts[hit[0]] = against
@@ -216,7 +221,7 @@ def main(argv=None) -> int:
         ap.error("no run folders (with metrics.jsonl) under " + ", ".join(a.paths))
     if a.against is not None:
         flag, value = a.against.split("=", 1)
-        seen = sorted({p for c in cells for p in c.split("__") if p.split("=", 1)[0] == flag}, key=cell_order)
+        seen = sorted({p for c in cells for p in c.split("__") if sets(p, flag)}, key=cell_order)
         same = [p for p in seen if same_value(p.split("=", 1)[1], value)]
         if not same:
             ap.error(f"--against {a.against}: no cell has it; the cells have " + (", ".join(seen) or f"no {flag}"))
