@@ -279,8 +279,12 @@ def machine() -> dict:
                 flags = set(val.split())
     except OSError:
         pass
+    # XLA sizes its thread pool by the CPUs this process may use (taskset, cgroups): a run
+    # pinned to one core splits its sums otherwise than on two, and ends in other bits
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     return {"cpu": model or platform.processor() or platform.machine(),
-            "cpu_isa": [f for f in CPU_ISA if f in flags], "cpu_count": os.cpu_count()}
+            "cpu_isa": [f for f in CPU_ISA if f in flags], "cpu_count": os.cpu_count(),
+            "cpu_usable": usable}
 
 
 def _run(cfg: Config, res: _Open, hook=None) -> int:

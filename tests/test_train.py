@@ -194,6 +194,19 @@ def test_num_seeds_run_in_one_program(tmp_path, capsys):
     assert plot.main([str(tmp_path / "missing"), "-o", out]) == 2
 
 
+@pytest.mark.skipif(not hasattr(os, "sched_getaffinity"), reason="no CPU affinity on this platform")
+def test_machine_records_the_cpus_the_process_may_use():
+    from goaljax.train import machine
+
+    mine = os.sched_getaffinity(0)
+    assert machine()["cpu_usable"] == len(mine) and machine()["cpu_count"] == os.cpu_count()
+    os.sched_setaffinity(0, {min(mine)})  # as `taskset -c K` would: this thread only, restored below
+    try:
+        assert machine()["cpu_usable"] == 1 and machine()["cpu_count"] == os.cpu_count()
+    finally:
+        os.sched_setaffinity(0, mine)
+
+
 def test_plot_column_leaves_out_the_seeds_and_runs_that_do_not_log_it(tmp_path, capsys):
     """A reused run from before a column was logged: its seeds without it are left out of that
     column's curve (the others drawn), a run with none is left out in one line, none at all
