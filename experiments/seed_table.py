@@ -2,7 +2,9 @@
 
 For each cell (a run folder, or the ``<cell>__seed=K`` folders a ``split_seeds`` sweep
 writes, grouped back into their cell; a sweep's unfinished runs only with ``--partial``): final success, the mean of the last three
-evaluations, success at ``--at`` env steps, env steps to each ``--to`` threshold, queries
+evaluations, the mean of all of them (the area under the learning curve over its length,
+the evaluations being evenly spaced: where a seed's take-off moves a little, its final
+level moves much and this little), success at ``--at`` env steps, env steps to each ``--to`` threshold, queries
 used and the env steps of the last one, the demos that missed their goal, and how much
 more uncertain the queried failures were than those scored and passed over (the median,
 over the evaluations whose chunk queried, of ``conf_queried / conf_not_queried``). Values
@@ -11,8 +13,8 @@ sweep's tables) where every seed has one. ``--column success_unseen`` reads the 
 goals' success of a ``--goal_split`` run in place of ``success_rate``. ``--lifted Z``
 adds the share of each seed's queried goals whose height is above Z (fetch_pick_place
 lifts half of its goals off the table, whose goals lie at z = 0.42489: ``--lifted 0.435``).
-``--against FLAG=VALUE`` adds, for each cell, its final success and mean of the last three
-minus those of the cell that differs from it only in FLAG being VALUE, seed by seed (a
+``--against FLAG=VALUE`` adds, for each cell, its final success, mean of the last three
+and mean over the run minus those of the cell that differs from it only in FLAG being VALUE, seed by seed (a
 seed keeps its initial networks and env stream across a sweep's cells, so the paired
 differences leave out how hard each seed's draw is), then their mean ± SD and on how many
 seeds the cell is the higher.
@@ -84,7 +86,7 @@ def seed_stats(rows, qs, at: int | None, tos: list[float], ratios=(), lifted: fl
     ratios; ``lifted``: also the share of its queried goals above that height."""
     ys = [y for _, y, _ in rows]
     at_y = next((y for s, y, _ in rows if s >= at), None) if at is not None else None
-    return {"final": ys[-1], "last3": sum(ys[-3:]) / len(ys[-3:]), "at": at_y,
+    return {"final": ys[-1], "last3": sum(ys[-3:]) / len(ys[-3:]), "mean": sum(ys) / len(ys), "at": at_y,
             "to": [first_reach(rows, t) for t in tos], "queries": len(qs),
             "last_query": max((q["env_steps"] for q in qs), default=None),
             "missed": sum(1 for q in qs if q.get("demo_success") is False), "env_steps": rows[-1][0],
@@ -166,11 +168,11 @@ def paired(st, ref_st, key) -> str:
 def table(cells: dict, at, tos, lifted=None, column="success_rate", against: str | None = None) -> str:
     pct = lambda v: f"{v:.2f}"
     steps = lambda v: f"{v:,.0f}"
-    head = ["cell", "seeds", "final success", "mean of last 3"] + ([f"at {at:,}"] if at is not None else []) \
+    head = ["cell", "seeds", "final success", "mean of last 3", "mean over the run"] + ([f"at {at:,}"] if at is not None else []) \
         + [f"env steps to {t:g}" for t in tos] + ["queries used", "last query at", "demos missed",
                                                   "C queried / not (median)"] \
         + ([f"queried goals above z = {lifted:g}"] if lifted is not None else []) \
-        + ([f"final − at {against}, per seed", f"last 3 − at {against}, per seed"] if against else [])
+        + ([f"{k} − at {against}, per seed" for k in ("final", "last 3", "run mean")] if against else [])
     stats = {cell: cell_stats(runs, at, tos, lifted, column) for cell, runs in cells.items()}
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for cell, runs in sorted(cells.items(), key=lambda kv: cell_order(kv[0])):
@@ -179,7 +181,7 @@ def table(cells: dict, at, tos, lifted=None, column="success_rate", against: str
             continue
         col = lambda f: [f(s) for _, s in st]
         row = [cell, " ".join(str(k) for k, _ in st), joined(col(lambda s: s["final"]), pct),
-               joined(col(lambda s: s["last3"]), pct)]
+               joined(col(lambda s: s["last3"]), pct), joined(col(lambda s: s["mean"]), pct)]
         if at is not None:
             row.append(joined(col(lambda s: s["at"]), pct))
         row += [joined(col(lambda s, i=i: s["to"][i]), steps) for i in range(len(tos))]
@@ -191,9 +193,9 @@ def table(cells: dict, at, tos, lifted=None, column="success_rate", against: str
         if against:
             ref = reference(cell, against)
             if ref == cell:
-                row += ["(the reference)"] * 2
+                row += ["(the reference)"] * 3
             else:
-                row += [paired(st, stats[ref], key) if stats.get(ref) else "—" for key in ("final", "last3")]
+                row += [paired(st, stats[ref], key) if stats.get(ref) else "—" for key in ("final", "last3", "mean")]
         lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines)
 

@@ -212,12 +212,14 @@ def test_seed_table_on_a_hand_made_sweep(tmp_path):
     assert list(cells) == ["a"] and [s for s, _ in cells["a"]] == [0, 1]
     st = dict(cell_stats(cells["a"], 2500, [0.5, 0.8]))
     assert st[0]["final"] == 0.7 and abs(st[0]["last3"] - 0.7) < 1e-9 and st[0]["at"] == 0.9
+    assert abs(st[0]["mean"] - 0.55) < 1e-9 and abs(st[1]["mean"] - 0.375) < 1e-9  # all four evaluations
     assert st[0]["to"] == [2000, 3000] and st[1]["to"] == [4000, None]
     assert (st[0]["queries"], st[0]["last_query"], st[0]["missed"]) == (2, 1500, 0)
     assert (st[1]["last_query"], st[1]["missed"]) == (2500, 1)
     assert st[0]["c_ratio"] == 2.0 and st[1]["c_ratio"] == 2.5  # medians of queried / not-queried C
     row = table(cells, 2500, [0.5, 0.8]).splitlines()[2]
     assert "0.70 / 0.60 (0.65 ± 0.05)" in row and "— / —" not in row and "3,000 / —" in row
+    assert "| 0.55 / 0.38 (0.46 ± 0.09) |" in row  # the run means, mean 0.4625 and SD 0.0875
     assert [s for s, _ in seed_runs([str(tmp_path)], partial=True)["a"]] == [0, 1, 2]
     lifted = table(cells, None, [0.8], lifted=0.435).splitlines()  # one of each seed's two goals lifted
     assert lifted[0].endswith("| queried goals above z = 0.435 |") and lifted[2].endswith("| 0.50 / 0.50 (0.50 ± 0.00) |")
@@ -245,16 +247,17 @@ def test_seed_table_pairs_each_cell_with_its_reference_seed_by_seed(tmp_path, ca
 
     run("t__confidence=bayesian__N=0.5", 0, [0.2, 0.4, 0.6])
     run("t__confidence=bayesian__N=0.5", 1, [0.5, 0.7, 0.9])
-    run("t__confidence=bayesian__N=1.0", 0, [0.3, 0.5, 0.8])  # final +0.2, last 3 +0.1333
-    run("t__confidence=bayesian__N=1.0", 1, [0.5, 0.6, 0.8])  # final -0.1, last 3 -0.0667
+    run("t__confidence=bayesian__N=1.0", 0, [0.3, 0.5, 0.8])  # final +0.2, last 3 (and run mean) +0.1333
+    run("t__confidence=bayesian__N=1.0", 1, [0.5, 0.6, 0.8])  # final -0.1, last 3 (and run mean) -0.0667
     run("t__confidence=bayesian__N=1.0", 2, [0.9, 0.9, 0.9])  # no reference at seed 2: left out
     run("t__confidence=quantile__N=1.0", 0, [0.0, 0.0, 0.1])  # no quantile reference at all
     rows = table(seed_runs([str(tmp_path)]), None, [0.8], against="N=0.5").splitlines()
-    assert rows[0].endswith("| final − at N=0.5, per seed | last 3 − at N=0.5, per seed |")
+    assert rows[0].endswith("| final − at N=0.5, per seed | last 3 − at N=0.5, per seed | run mean − at N=0.5, per seed |")
     ref, b1, q1 = rows[2:]
-    assert ref.endswith("| (the reference) | (the reference) |")
-    assert b1.endswith("| +0.20 / -0.10 (+0.05 ± 0.15), higher on 1 of 2 | +0.13 / -0.07 (+0.03 ± 0.10), higher on 1 of 2 |")
-    assert q1.endswith("| — | — |")
+    assert ref.endswith("| (the reference) | (the reference) | (the reference) |")
+    assert b1.endswith("| +0.20 / -0.10 (+0.05 ± 0.15), higher on 1 of 2 | +0.13 / -0.07 (+0.03 ± 0.10), higher on 1 of 2 "
+                       "| +0.13 / -0.07 (+0.03 ± 0.10), higher on 1 of 2 |")
+    assert q1.endswith("| — | — | — |")
     assert main([str(tmp_path), "--against", "N=0.50"]) == 0  # 0.50 is the cells' 0.5
     assert "(the reference)" in capsys.readouterr().out
     for bad, says in (["N=0.75", "no cell has it; the cells have N=0.5, N=1.0"], ["N", "expected FLAG=VALUE"]):
