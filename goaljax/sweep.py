@@ -22,6 +22,8 @@ it), ``OUT/results.json`` and ``OUT/curves_<task>.png``.
     kind = "final_success"             # | "steps_to" (first eval >= threshold)
     threshold = 0.8                    #   | "convergence" (first eval from which every later
                                        #     one is >= threshold x the final success)
+                                       #   | "mean_success" (the mean of every evaluation:
+                                       #     the area under the curve over its length)
     [paper]                            # optional: "task: flag=value, ..." -> the paper's number
     "fetch_reach: lambda2=0.003" = 0.97
 
@@ -119,7 +121,8 @@ from goaljax.config import BATCHABLE, WHOLE, ConfigError
 
 KEYS = {"name", "task", "tasks", "algo", "seeds", "seed", "total_env_steps", "flags", "grid", "cells", "metric",
         "paper", "batch", "split_seeds", "reuse", "extends"}
-METRICS = ("final_success", "steps_to", "convergence")
+METRICS = ("final_success", "steps_to", "convergence", "mean_success")
+SHARES = ("final_success", "mean_success")  # metrics that are success rates (the others env steps)
 COLUMNS = ("success_rate", "success_unseen")  # which evaluation: the training goals', or the held-out half's
 RESERVED = {"task", "algo", "num_seeds", "seed", "total_env_steps", "logdir", "resume"}  # the spec sets these
 DONE = "sweep_done.json"
@@ -426,6 +429,8 @@ def seed_value(rows, kind: str, thr: float):
         return None
     if kind == "final_success":
         return rows[-1][1]
+    if kind == "mean_success":  # the evaluations are evenly spaced: the normalized area under the curve
+        return sum(y for _, y in rows) / len(rows)
     from goaljax.plot import first_reach, reached
 
     if kind == "steps_to":
@@ -486,12 +491,13 @@ def finished_result(spec, out: str, c) -> typing.Optional[dict]:
 def fmt(v, kind: str) -> str:
     if v is None:
         return "—"
-    return f"{v:.2f}" if kind == "final_success" else f"{v:,.0f}"
+    return f"{v:.2f}" if kind in SHARES else f"{v:,.0f}"
 
 
 def metric_name(kind: str, thr: float) -> str:
     return {"final_success": "final success", "steps_to": f"env steps to {thr:g}",
-            "convergence": f"convergence point (env steps; ≥ {thr:g} × final from there on)"}[kind]
+            "convergence": f"convergence point (env steps; ≥ {thr:g} × final from there on)",
+            "mean_success": "mean success over the run"}[kind]
 
 
 def summary(r: dict, kind: str) -> str:

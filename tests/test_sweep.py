@@ -36,7 +36,7 @@ def write(tmp_path, text, name="s.toml"):
     ("[grid]\nn_batches = [2, \"four\"]\n", "n_batches = 'four': expected int"),
     ("[grid]\nn_batches = [2, -4]\n", "--n_batches must be >= 0, got -4"),
     ("[grid]\nnum_seeds = [1, 2]\n", "'num_seeds' is set by the spec's own keys"),
-    ("[metric]\nkind = \"best\"\n", "metric.kind 'best': valid are final_success, steps_to, convergence"),
+    ("[metric]\nkind = \"best\"\n", "metric.kind 'best': valid are final_success, steps_to, convergence, mean_success"),
     ("colour = 1\n", "unknown key 'colour'"),
     ("[paper]\n\"point2d: n_batches=9\" = 0.5\n[grid]\nn_batches = [2]\n", "paper key 'point2d: n_batches=9' names no cell"),
     ("[grid]\nn_batches = [2]\n[[cells]]\nn_batches = 4\n", "give [grid] or [[cells]], not both"),
@@ -137,6 +137,8 @@ def test_metrics_of_a_seed_by_hand():
     # final = mean of the last 3 = 0.9167; 0.95 x that = 0.8708: from 400 on every eval is above it
     assert sweep.seed_value(rows, "convergence", 0.95) == 400
     assert sweep.seed_value(rows, "steps_to", 0.99) is None
+    assert abs(sweep.seed_value(rows, "mean_success", 0) - 4.4 / 6) < 1e-12  # every evaluation's mean
+    assert sweep.fmt(4.4 / 6, "mean_success") == "0.73" and sweep.fmt(200, "steps_to") == "200"
 
 
 def test_unseen_column_needs_the_goal_split(tmp_path, capsys):
