@@ -1,21 +1,22 @@
 """Per-seed numbers of GoAL runs, one markdown row per cell, read from their files.
 
 For each cell (a run folder, or the ``<cell>__seed=K`` folders a ``split_seeds`` sweep
-writes, grouped back into their cell; a sweep's unfinished runs only with ``--partial``): final success, the mean of the last three
-evaluations, the mean of all of them (the area under the learning curve over its length,
-the evaluations being evenly spaced: where a seed's take-off moves a little, its final
-level moves much and this little), success at ``--at`` env steps, env steps to each ``--to`` threshold, queries
-used and the env steps of the last one, the demos that missed their goal, and how much
-more uncertain the queried failures were than those scored and passed over (the median,
-over the evaluations whose chunk queried, of ``conf_queried / conf_not_queried``). Values
-per seed are joined by " / " in seed order, then the mean ± SD (population SD, as the
-sweep's tables) where every seed has one. ``--column success_unseen`` reads the held-out
-goals' success of a ``--goal_split`` run in place of ``success_rate``. ``--lifted Z``
-adds the share of each seed's queried goals whose height is above Z (fetch_pick_place
-lifts half of its goals off the table, whose goals lie at z = 0.42489: ``--lifted 0.435``).
-``--against FLAG=VALUE`` adds, for each cell, its final success, mean of the last three
-and mean over the run minus those of the cell that differs from it only in FLAG being VALUE, seed by seed (a
-seed keeps its initial networks and env stream across a sweep's cells, so the paired
+writes, grouped back into their cell; a sweep's unfinished runs only with ``--partial``):
+final success, the mean of the last three evaluations, the mean of all of them (the area
+under the learning curve over its length, the evaluations being evenly spaced: where a
+seed's take-off moves a little, its final level moves much and this little), success at
+``--at`` env steps, env steps to each ``--to`` threshold, queries used and the env steps
+of the last one, the demos that missed their goal, and how much more uncertain the queried
+failures were than those scored and passed over (the median, over the evaluations whose
+chunk queried, of ``conf_queried / conf_not_queried``). Values per seed are joined by
+" / " in seed order, then the mean ± SD (population SD, as the sweep's tables) where every
+seed has one. ``--column success_unseen`` reads the held-out goals' success of a
+``--goal_split`` run in place of ``success_rate``. ``--lifted Z`` adds the share of each
+seed's queried goals whose height is above Z (fetch_pick_place lifts half of its goals off
+the table, whose goals lie at z = 0.42489: ``--lifted 0.435``). ``--against FLAG=VALUE``
+adds, for each cell, its final success, mean of the last three and mean over the run minus
+those of the cell that differs from it only in FLAG being VALUE, seed by seed (a seed
+keeps its initial networks and env stream across a sweep's cells, so the paired
 differences leave out how hard each seed's draw is), then their mean ± SD and on how many
 seeds the cell is the higher.
 
