@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import glob
 import json
-import math
 import os
 import re
 import statistics
@@ -37,7 +36,7 @@ import sys
 
 from goaljax import rundir
 from goaljax.plot import first_reach, load_records, run_name
-from goaljax.sweep import DONE
+from goaljax.sweep import DONE, mean_sd
 
 
 def seed_runs(paths: list[str], partial: bool = False) -> dict:
@@ -112,12 +111,6 @@ def cell_order(name: str) -> list:
     return [float(t) if i % 2 else t for i, t in enumerate(parts)]
 
 
-def mean_sd(vals) -> tuple[float, float]:
-    """Mean and population SD (as the sweep's tables)."""
-    mean = sum(vals) / len(vals)
-    return mean, math.sqrt(sum((v - mean) ** 2 for v in vals) / len(vals))
-
-
 def joined(vals, fmt) -> str:
     s = " / ".join("—" if v is None else fmt(v) for v in vals)
     got = [v for v in vals if v is not None]
@@ -166,6 +159,9 @@ def paired(st, ref_st, key) -> str:
     return out + f", higher on {sum(v > 0 for v in d)} of {len(d)}"
 
 
+PAIRED = (("final", "final"), ("last 3", "last3"), ("run mean", "mean"))  # --against's columns: label, stats key
+
+
 def table(cells: dict, at, tos, lifted=None, column="success_rate", against: str | None = None) -> str:
     pct = lambda v: f"{v:.2f}"
     steps = lambda v: f"{v:,.0f}"
@@ -173,7 +169,7 @@ def table(cells: dict, at, tos, lifted=None, column="success_rate", against: str
         + [f"env steps to {t:g}" for t in tos] + ["queries used", "last query at", "demos missed",
                                                   "C queried / not (median)"] \
         + ([f"queried goals above z = {lifted:g}"] if lifted is not None else []) \
-        + ([f"{k} − at {against}, per seed" for k in ("final", "last 3", "run mean")] if against else [])
+        + ([f"{label} − at {against}, per seed" for label, _ in PAIRED] if against else [])
     stats = {cell: cell_stats(runs, at, tos, lifted, column) for cell, runs in cells.items()}
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for cell, runs in sorted(cells.items(), key=lambda kv: cell_order(kv[0])):
@@ -194,9 +190,9 @@ def table(cells: dict, at, tos, lifted=None, column="success_rate", against: str
         if against:
             ref = reference(cell, against)
             if ref == cell:
-                row += ["(the reference)"] * 3
+                row += ["(the reference)"] * len(PAIRED)
             else:
-                row += [paired(st, stats[ref], key) if stats.get(ref) else "—" for key in ("final", "last3", "mean")]
+                row += [paired(st, stats[ref], key) if stats.get(ref) else "—" for _, key in PAIRED]
         lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines)
 

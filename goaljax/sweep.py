@@ -448,11 +448,16 @@ def cell_result(d: str, kind: str, thr: float, column: str = "success_rate") -> 
     return with_stats(vals, max((r[-1][0] for r in per_seed.values() if r), default=0))
 
 
+def mean_sd(vals) -> tuple:
+    """Mean and population SD of a non-empty list (the tables' ± SD over seeds)."""
+    mean = sum(vals) / len(vals)
+    return mean, math.sqrt(sum((v - mean) ** 2 for v in vals) / len(vals))
+
+
 def with_stats(vals: dict, env_steps: int) -> dict:
     """{seed: value or None} -> the result: mean ± SD over the seeds that reached a value."""
     got = [v for v in vals.values() if v is not None]
-    mean = sum(got) / len(got) if got else None
-    sd = math.sqrt(sum((v - mean) ** 2 for v in got) / len(got)) if got else None
+    mean, sd = mean_sd(got) if got else (None, None)
     return {"per_seed": vals, "mean": mean, "sd": sd, "n": len(got), "seeds": len(vals), "env_steps": env_steps}
 
 
