@@ -17,6 +17,7 @@ GAIL_INPUTS = ("next_obs", "action")
 CONFIDENCES = ("bayesian", "quantile", "none")
 QUERY_RULES = ("absolute", "recent_quantile", "paced")
 QUERY_SCORES = ("raw", "relative")
+Q_FILTER_FORMS = ("text", "printed")  # the Q-filter's margin: added (Sec. 4.1's words) or subtracted (its formula)
 # numeric settings that act inside the compiled graph only, so one program can run several
 # values of them side by side with the seeds (--grid); the algorithms that read them
 BATCHABLE = {"lambda2": ("goal",), "q_filter_eta": ("goal", "ddpg_demo", "goalgail"),
@@ -164,6 +165,10 @@ class GoalConfig:
     imitator_steps: int = _f(40, "imitator steps per iteration while epochs are owed (static cost; none once no seed owes)")
     q_filter_eta: Optional[str] = _f(None, "Q-filter margin eta, or off (default: goal 0.015, Sec. 5.4.2; "
                                            "ddpg_demo 0, Nair et al.'s plain Q(s,a_D) > Q(s,pi))")
+    q_filter_form: str = _f("text", "the Q-filter's margin: text keeps a demo row iff Q(s,a_D) > Q(s,pi) + eta|Q(s,pi)| "
+                                    "(Sec. 4.1's words: the demo must be significantly better); printed iff "
+                                    "Q(s,a_D) > Q(s,pi) - eta|Q(s,pi)| (the formula as printed: only rows where "
+                                    "the policy is significantly better are dropped)")
     lambda2: float = _f(3.0, "weight of L_e against our unit-weight DDPG actor loss: the paper's 0.003 "
                              "on baselines' demo-mode scale (RL term x 0.001); 0.003 here is the literal value")
     lambda2_decay: float = _f(0.98, "lambda2 is multiplied by this every lambda2_every episodes")
@@ -505,6 +510,8 @@ def validate_goal(cfg: Config) -> None:
         raise ConfigError(f"unknown query_rule {g.query_rule!r}; valid: {', '.join(QUERY_RULES)}")
     if g.query_score not in QUERY_SCORES:
         raise ConfigError(f"unknown query_score {g.query_score!r}; valid: {', '.join(QUERY_SCORES)}")
+    if g.q_filter_form not in Q_FILTER_FORMS:
+        raise ConfigError(f"unknown q_filter_form {g.q_filter_form!r}; valid: {', '.join(Q_FILTER_FORMS)}")
     if not 0 < g.query_quantile < 1:
         raise ConfigError(f"--query_quantile must be in (0, 1), got {g.query_quantile}")
     positive = {"num_dropout_masks": g.num_dropout_masks, "query_window": g.query_window,

@@ -61,7 +61,7 @@ class DemoTrainer(AroundDDPG):
             do, dg, du = aux["demo"]
             dpi = self.base.nets.actor.apply(actor_params, do, dg)
         keep = q_filter(self.base.nets, aux["critic"], aux.get("eta", self.eta), do, dg, du,
-                        jax.lax.stop_gradient(dpi))
+                        jax.lax.stop_gradient(dpi), self.gc.q_filter_form)
         bc = jnp.sum(jnp.where(keep, jnp.sum((dpi - du) ** 2, -1), 0.0))  # baselines: a sum
         return self.gc.bc_weight * bc, {"imitation_loss": bc / jnp.maximum(keep.sum(), 1),
                                         "q_filter_pass": keep.mean()}

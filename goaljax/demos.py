@@ -118,18 +118,21 @@ def demo_sample(om: DemoBuffer, key, batch: int, window: int, member_window=None
     return om.data.obs[d, i], g, om.data.u[d, i]
 
 
-def q_filter_mask(q_demo, q_pi, eta: float):
-    """Sec. 4.1's Q-filter: keep iff Q(s,f,g) > Q(s,π,g) + η|Q(s,π,g)| (the sign the text
-    and Table 2 imply; the printed formula has it the other way, see docs/goal.md)."""
-    return q_demo > q_pi + eta * jnp.abs(q_pi)
+def q_filter_mask(q_demo, q_pi, eta: float, form: str = "text"):
+    """Sec. 4.1's Q-filter. ``form`` "text": keep iff Q(s,f,g) > Q(s,π,g) + η|Q(s,π,g)|, the
+    demo significantly better (the sign Sec. 4.1's and 5.4.2's words give); "printed":
+    keep iff Q(s,f,g) > Q(s,π,g) − η|Q(s,π,g)|, the formula as printed (and Sec. 2's "filter
+    transitions where the agent action is significantly better"). See docs/goal.md."""
+    margin = eta * jnp.abs(q_pi)
+    return q_demo > (q_pi + margin if form == "text" else q_pi - margin)
 
 
-def q_filter(nets, critic_params, eta, o, g, u_demo, u_pi):
+def q_filter(nets, critic_params, eta, o, g, u_demo, u_pi, form: str = "text"):
     """``q_filter_mask`` on normalized inputs; all rows kept when ``eta`` is None (off)."""
     if eta is None:
         return jnp.ones(o.shape[0], bool)
     return q_filter_mask(nets.critic.apply(critic_params, o, g, u_demo), nets.critic.apply(critic_params, o, g, u_pi),
-                         eta)
+                         eta, form)
 
 
 def any_across_seeds(x: jax.Array) -> jax.Array:

@@ -382,8 +382,8 @@ class GoalTrainer(AroundDDPG):
     def extra_loss(self, actor_params, pi, o, g, aux):
         """Eq. 1 with the Q-filter, on the minibatch of R (Eq. 2: L^D = L + λ2 L_e)."""
         f = aux["f"]
-        keep = (q_filter(self.base.nets, aux["critic"], aux.get("eta", self.eta), o, g, f, jax.lax.stop_gradient(pi))
-                & aux["has_demo"])
+        keep = (q_filter(self.base.nets, aux["critic"], aux.get("eta", self.eta), o, g, f, jax.lax.stop_gradient(pi),
+                         self.gc.q_filter_form) & aux["has_demo"])
         per = jnp.sum((pi - f) ** 2, -1)
         le = jnp.sum(jnp.where(keep, per, 0.0)) / jnp.maximum(keep.sum(), 1)
         return aux["lambda2"] * le, {"imitation_loss": le, "q_filter_pass": keep.mean()}

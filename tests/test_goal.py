@@ -138,14 +138,40 @@ def test_demo_add_masked_and_capped():
 
 # ----- Q-filter, PGS -------------------------------------------------------------------------
 def test_q_filter_both_sides_of_margin():
-    q_pi = jnp.asarray([-10.0, -10.0, -10.0, 0.0, -2.0])
-    q_demo = jnp.asarray([-9.0, -9.9, -9.8, 0.1, -2.0])
+    q_pi = jnp.asarray([-10.0, -10.0, -10.0, 0.0, -2.0, -10.0, -10.0])
+    q_demo = jnp.asarray([-9.0, -9.9, -9.8, 0.1, -2.0, -10.1, -10.2])
     # eta = 0.015: margin 0.15 at Q = -10: -9 passes, -9.9 does not (only 0.1 better), -9.8 passes (0.2)
-    np.testing.assert_array_equal(np.asarray(dm.q_filter_mask(q_demo, q_pi, 0.015)), [1, 0, 1, 1, 0])
-    np.testing.assert_array_equal(np.asarray(dm.q_filter_mask(q_demo, q_pi, 0.0)), [1, 1, 1, 1, 0])
+    np.testing.assert_array_equal(np.asarray(dm.q_filter_mask(q_demo, q_pi, 0.015)), [1, 0, 1, 1, 0, 0, 0])
+    np.testing.assert_array_equal(np.asarray(dm.q_filter_mask(q_demo, q_pi, 0.0)), [1, 1, 1, 1, 0, 0, 0])
+    # the printed formula: Q_D > Q_pi - 0.15 at Q = -10, so a demo 0.1 worse (-10.1) passes and 0.2 worse
+    # (-10.2) does not; at Q = 0 the margin is 0; -2.0 passes, within 0.03 of -2
+    np.testing.assert_array_equal(np.asarray(dm.q_filter_mask(q_demo, q_pi, 0.015, "printed")), [1, 1, 1, 1, 1, 1, 0])
+    np.testing.assert_array_equal(np.asarray(dm.q_filter_mask(q_demo, q_pi, 0.0, "printed")),
+                                  np.asarray(dm.q_filter_mask(q_demo, q_pi, 0.0)))
     from goaljax.config import number_or_off
 
     assert number_or_off("off", "q_filter_eta") is None and number_or_off("0.03", "q_filter_eta") == 0.03
+
+
+def test_goal_imitation_loss_filters_by_the_chosen_form():
+    """--q_filter_form reaches GoAL's L_e: the rows it keeps are q_filter_mask's on the critic."""
+    tr_text, tr_printed = _trainer(q_filter_eta="0.5"), _trainer(q_filter_eta="0.5", q_filter_form="printed")
+    c = jax.jit(tr_text.init)(jax.random.PRNGKey(0))
+    k = jax.random.split(jax.random.PRNGKey(1), 4)
+    o, g = jax.random.normal(k[0], (64, 2)), jax.random.normal(k[1], (64, 2))
+    f, pi = jax.random.uniform(k[2], (64, 2), minval=-1, maxval=1), jax.random.uniform(k[3], (64, 2), minval=-1, maxval=1)
+    critic = c.base.params.critic
+    q = lambda u: tr_text.base.nets.critic.apply(critic, o, g, u)
+    aux = {"critic": critic, "f": f, "has_demo": jnp.asarray(True), "lambda2": 1.0}
+    passed = {}
+    for name, tr in (("text", tr_text), ("printed", tr_printed)):
+        _, m = tr.extra_loss(c.base.params.actor, pi, o, g, aux)
+        keep = np.asarray(dm.q_filter_mask(q(f), q(pi), 0.5, name))
+        per = np.sum((np.asarray(pi) - np.asarray(f)) ** 2, -1)
+        np.testing.assert_allclose(float(m["q_filter_pass"]), keep.mean())
+        np.testing.assert_allclose(float(m["imitation_loss"]), per[keep].sum() / max(keep.sum(), 1), rtol=1e-5)
+        passed[name] = keep.mean()
+    assert passed["printed"] > passed["text"]  # the margin added vs subtracted: a real difference here
 
 
 def test_pgs_probabilities_and_sampling():

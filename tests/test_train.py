@@ -316,6 +316,7 @@ def test_plot_summary_steps_to_threshold(tmp_path, capsys):
     (["--algo", "dqfd", "--per_beta", "2"], "--per_beta must be in [0, 1], got 2.0"),
     (["--confidence", "ensemble"], "unknown confidence 'ensemble'; valid: bayesian, quantile, none"),
     (["--q_filter_eta", "big"], "--q_filter_eta must be a number >= 0 or 'off', got 'big'"),
+    (["--q_filter_form", "minus"], "unknown q_filter_form 'minus'; valid: text, printed"),
     (["--relabel_window", "0"], "--relabel_window must be in (0, 1] (a fraction of H), got 0.0"),
     (["--query_budget", "-1"], "--query_budget must be >= 0, got -1"),
     (["--query_rule", "pacd"], "unknown query_rule 'pacd'; valid: absolute, recent_quantile, paced"),
