@@ -13,7 +13,9 @@ chunk queried, of ``conf_queried / conf_not_queried``). Values per seed are join
 seed has one. ``--column success_unseen`` reads the held-out goals' success of a
 ``--goal_split`` run in place of ``success_rate``. ``--lifted Z`` adds the share of each
 seed's queried goals whose height is above Z (fetch_pick_place lifts half of its goals off
-the table, whose goals lie at z = 0.42489: ``--lifted 0.435``). ``--against FLAG=VALUE``
+the table, whose goals lie at z = 0.42489: ``--lifted 0.435``). ``--mean_of NAME...`` adds each logged metric's mean over a seed's
+evaluation rows (``q_filter_pass``: the share of minibatch rows the Q-filter kept, over
+the run). ``--against FLAG=VALUE``
 adds, for each cell, its final success, mean of the last three and mean over the run minus
 those of the cell that differs from it only in FLAG being VALUE, seed by seed (a seed
 keeps its initial networks and env stream across a sweep's cells, so the paired
@@ -81,9 +83,25 @@ def c_ratios(run: str) -> dict:
     return out
 
 
-def seed_stats(rows, qs, at: int | None, tos: list[float], ratios=(), lifted: float | None = None) -> dict:
+def metric_means(run: str, names, column: str = "success_rate") -> dict:
+    """{seed: {name: mean of the metric over the seed's evaluation rows (those with
+    ``column``) that log it, or None where none does}} of a run."""
+    got: dict = {}
+    for line in rundir.read_lines(os.path.join(run, "metrics.jsonl")):
+        r = json.loads(line)
+        if column in r:
+            per = got.setdefault(r["seed"], {n: [] for n in names})
+            for n in names:
+                if r.get(n) is not None:
+                    per[n].append(r[n])
+    return {k: {n: (sum(v) / len(v) if v else None) for n, v in per.items()} for k, per in got.items()}
+
+
+def seed_stats(rows, qs, at: int | None, tos: list[float], ratios=(), lifted: float | None = None,
+               means=None) -> dict:
     """One seed's numbers from its [(env_steps, success, queries_used)], query rows and C
-    ratios; ``lifted``: also the share of its queried goals above that height."""
+    ratios; ``lifted``: also the share of its queried goals above that height; ``means``:
+    its ``metric_means``."""
     ys = [y for _, y, _ in rows]
     at_y = next((y for s, y, _ in rows if s >= at), None) if at is not None else None
     return {"final": ys[-1], "last3": sum(ys[-3:]) / len(ys[-3:]), "mean": sum(ys) / len(ys), "at": at_y,
@@ -91,17 +109,20 @@ def seed_stats(rows, qs, at: int | None, tos: list[float], ratios=(), lifted: fl
             "last_query": max((q["env_steps"] for q in qs), default=None),
             "missed": sum(1 for q in qs if q.get("demo_success") is False), "env_steps": rows[-1][0],
             "c_ratio": statistics.median(ratios) if ratios else None,
-            "lifted": (sum(q["goal"][2] > lifted for q in qs) / len(qs)) if lifted is not None and qs else None}
+            "lifted": (sum(q["goal"][2] > lifted for q in qs) / len(qs)) if lifted is not None and qs else None,
+            "means": dict(means or {})}
 
 
-def cell_stats(runs, at, tos, lifted=None, column="success_rate") -> list[tuple]:
+def cell_stats(runs, at, tos, lifted=None, column="success_rate", mean_of=()) -> list[tuple]:
     """[(seed, stats)] of a cell, in seed order; success is ``column`` of its rows."""
     out = []
     for _, r in runs:
         qs, cr = queries(r), c_ratios(r)
+        ms = metric_means(r, mean_of, column) if mean_of else {}
         for seed, rows in load_records(r, column).items():
             if rows:
-                out.append((seed, seed_stats(rows, qs.get(seed, []), at, tos, cr.get(seed, ()), lifted)))
+                out.append((seed, seed_stats(rows, qs.get(seed, []), at, tos, cr.get(seed, ()), lifted,
+                                             ms.get(seed))))
     return sorted(out, key=lambda x: x[0])
 
 
@@ -162,15 +183,20 @@ def paired(st, ref_st, key) -> str:
 PAIRED = (("final", "final"), ("last 3", "last3"), ("run mean", "mean"))  # --against's columns: label, stats key
 
 
-def table(cells: dict, at, tos, lifted=None, column="success_rate", against: str | None = None) -> str:
+def table(cells: dict, at, tos, lifted=None, column="success_rate", against: str | None = None,
+          mean_of=()) -> str:
     pct = lambda v: f"{v:.2f}"
     steps = lambda v: f"{v:,.0f}"
     head = ["cell", "seeds", "final success", "mean of last 3", "mean over the run"] + ([f"at {at:,}"] if at is not None else []) \
         + [f"env steps to {t:g}" for t in tos] + ["queries used", "last query at", "demos missed",
                                                   "C queried / not (median)"] \
         + ([f"queried goals above z = {lifted:g}"] if lifted is not None else []) \
+        + [f"{n}, mean over the run" for n in mean_of] \
         + ([f"{label} − at {against}, per seed" for label, _ in PAIRED] if against else [])
-    stats = {cell: cell_stats(runs, at, tos, lifted, column) for cell, runs in cells.items()}
+    stats = {cell: cell_stats(runs, at, tos, lifted, column, mean_of) for cell, runs in cells.items()}
+    for n in mean_of:
+        if all(s["means"].get(n) is None for st in stats.values() for _, s in st):
+            raise ValueError(f"no evaluation row of these runs logs {n!r}")
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for cell, runs in sorted(cells.items(), key=lambda kv: cell_order(kv[0])):
         st = stats[cell]
@@ -187,6 +213,7 @@ def table(cells: dict, at, tos, lifted=None, column="success_rate", against: str
                 str(sum(s["missed"] for _, s in st)), joined(col(lambda s: s["c_ratio"]), pct)]
         if lifted is not None:
             row.append(joined(col(lambda s: s["lifted"]), pct))
+        row += [joined(col(lambda s, n=n: s["means"].get(n)), lambda v: f"{v:.3f}") for n in mean_of]
         if against:
             ref = reference(cell, against)
             if ref == cell:
@@ -207,6 +234,8 @@ def main(argv=None) -> int:
                     help="also the share of queried goals above height Z (pick and place: 0.435)")
     ap.add_argument("--column", default="success_rate",
                     help="the success to read: success_rate, or success_unseen (a --goal_split run's held-out goals)")
+    ap.add_argument("--mean_of", nargs="+", default=[], metavar="NAME",
+                    help="also each logged metric's mean over the run's evaluation rows (e.g. q_filter_pass)")
     ap.add_argument("--against", default=None, metavar="FLAG=VALUE",
                     help="also each cell minus the cell that differs only in FLAG=VALUE, seed by seed (e.g. relabel_window=0.5)")
     a = ap.parse_args(argv)
@@ -226,7 +255,7 @@ def main(argv=None) -> int:
             ap.error(f"--against {a.against}: no cell has it; the cells have " + (", ".join(seen) or f"no {flag}"))
         a.against = same[0]  # as the cell names spell it (lambda2=3 -> lambda2=3.0)
     try:
-        print(table(cells, a.at, a.to, a.lifted, a.column, a.against))
+        print(table(cells, a.at, a.to, a.lifted, a.column, a.against, a.mean_of))
     except ValueError as e:  # a run without the column: its folder and the columns it has
         ap.error(str(e))
     return 0

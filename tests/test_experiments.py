@@ -197,7 +197,7 @@ def test_seed_table_on_a_hand_made_sweep(tmp_path):
         (d / "metrics.jsonl").write_text("".join(json.dumps(
             {"seed": seed, "env_steps": 1000 * (i + 1), "success_rate": y, "success_unseen": y / 2, "queries_used": 1,
              "queries_chunk": int(i in c), "conf_queried": c[i][0] if i in c else None,
-             "conf_not_queried": c[i][1] if i in c else 1.0}) + "\n"
+             "conf_not_queried": c[i][1] if i in c else 1.0, "q_filter_pass": None if i == 0 else 1.0 - y}) + "\n"
             for i, y in enumerate(ys)))
         (d / "queries.jsonl").write_text("".join(json.dumps(
             {"seed": seed, "env_steps": s, "demo_success": ok, "goal": [1.3, 0.7, 0.42 + 0.1 * (s > 1000)]}) + "\n"
@@ -228,6 +228,11 @@ def test_seed_table_on_a_hand_made_sweep(tmp_path):
     assert unseen[0]["final"] == 0.35 and unseen[0]["to"] == [3000] and unseen[1]["to"] == [4000]
     with pytest.raises(ValueError, match="has no 'success_typo'"):
         table(cells, None, [0.8], column="success_typo")
+    means = table(cells, None, [0.8], mean_of=["q_filter_pass"]).splitlines()  # 1 - y where logged (not the first row)
+    assert means[0].endswith("| q_filter_pass, mean over the run |")
+    assert means[2].endswith("| 0.300 / 0.567 (0.433 ± 0.133) |")  # (0.5 + 0.1 + 0.3) / 3, (0.7 + 0.6 + 0.4) / 3
+    with pytest.raises(ValueError, match="logs 'q_filter_typo'"):
+        table(cells, None, [0.8], mean_of=["q_filter_typo"])
 
 
 def test_seed_table_pairs_each_cell_with_its_reference_seed_by_seed(tmp_path, capsys):
