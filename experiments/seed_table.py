@@ -13,9 +13,9 @@ chunk queried, of ``conf_queried / conf_not_queried``). Values per seed are join
 seed has one. ``--column success_unseen`` reads the held-out goals' success of a
 ``--goal_split`` run in place of ``success_rate``. ``--lifted Z`` adds the share of each
 seed's queried goals whose height is above Z (fetch_pick_place lifts half of its goals off
-the table, whose goals lie at z = 0.42489: ``--lifted 0.435``). ``--mean_of NAME...`` adds each logged metric's mean over a seed's
-evaluation rows (``q_filter_pass``: the share of minibatch rows the Q-filter kept, over
-the run). ``--against FLAG=VALUE``
+the table, whose goals lie at z = 0.42489: ``--lifted 0.435``). ``--mean_of NAME...``
+adds each logged metric's mean over a seed's evaluation rows (``q_filter_pass``: the
+share of minibatch rows the Q-filter kept, over the run). ``--against FLAG=VALUE``
 adds, for each cell, its final success, mean of the last three and mean over the run minus
 those of the cell that differs from it only in FLAG being VALUE, seed by seed (a seed
 keeps its initial networks and env stream across a sweep's cells, so the paired
