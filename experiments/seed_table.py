@@ -83,18 +83,15 @@ def c_ratios(run: str) -> dict:
     return out
 
 
-def metric_means(run: str, names, column: str = "success_rate") -> dict:
-    """{seed: {name: mean of the metric over the seed's evaluation rows (those with
-    ``column``) that log it, or None where none does}} of a run."""
-    got: dict = {}
-    for line in rundir.read_lines(os.path.join(run, "metrics.jsonl")):
-        r = json.loads(line)
-        if column in r:
-            per = got.setdefault(r["seed"], {n: [] for n in names})
-            for n in names:
-                if r.get(n) is not None:
-                    per[n].append(r[n])
-    return {k: {n: (sum(v) / len(v) if v else None) for n, v in per.items()} for k, per in got.items()}
+def metric_means(run: str, names) -> dict:
+    """{seed: {name: mean of the metric over the seed's rows that log it, or None where
+    none does}} of a run, its rows read as ``load_records`` reads the success."""
+    out: dict = {}
+    for n in names:
+        for seed, rows in load_records(run, n, skip_missing=True).items():
+            got = [v for _, v, _ in rows if v is not None]
+            out.setdefault(seed, {})[n] = sum(got) / len(got) if got else None
+    return out
 
 
 def seed_stats(rows, qs, at: int | None, tos: list[float], ratios=(), lifted: float | None = None,
@@ -118,7 +115,7 @@ def cell_stats(runs, at, tos, lifted=None, column="success_rate", mean_of=()) ->
     out = []
     for _, r in runs:
         qs, cr = queries(r), c_ratios(r)
-        ms = metric_means(r, mean_of, column) if mean_of else {}
+        ms = metric_means(r, mean_of)
         for seed, rows in load_records(r, column).items():
             if rows:
                 out.append((seed, seed_stats(rows, qs.get(seed, []), at, tos, cr.get(seed, ()), lifted,
