@@ -65,7 +65,9 @@ can be fitted to the time left (the same command later goes on); ``--time_limit 
 starts only the programs that the pace seen (``estimate_minutes``) says end within S
 seconds (``--untimed_minutes M`` is the pace assumed while none has been timed);
 ``--status`` says how many programs are done, running and left, and how long the
-trained ones took.
+trained ones took. ``--only flag=value[,flag=value...]`` (repeatable: any of them) runs
+only the cells whose flags have those values (``task=`` names a task), so that the cells
+one choice still open does not touch can run first; the table still has every cell.
 
 Several workers can share one sweep: run the same command in two shells on one host
 (``flock`` across machines depends on the file system). Each worker takes the programs
@@ -864,6 +866,9 @@ def main(argv=None) -> int:
                    help="with --time_limit: the minutes a program is taken to need while none of this sweep's "
                         "has been timed (e.g. a like sweep's pace from its --status), so that a sweep not yet "
                         "timed starts nothing that would run past the limit")
+    p.add_argument("--only", action="append", default=None, metavar="FLAG=VALUE[,...]",
+                   help="run only the cells whose flags have these values (repeat for any of several), "
+                        "e.g. --only algo=ddpg --only algo=dqfd; the table still has every cell")
     a = p.parse_args(argv)
     t_start = time.time()
     if a.programs is not None and a.programs < 1:
@@ -881,21 +886,25 @@ def main(argv=None) -> int:
         spec = load_spec(a.spec)
         out = a.out or os.path.join("sweeps", spec.name)
         steps = plan(spec, out)
+        picked = None if a.only is None else only_cells(spec, a.only)
     except SpecError as e:
         print(f"error: {a.spec}: {e}", file=sys.stderr)
         return 2
-    todo = [s for s in steps if s.action != "done"]
+    chosen = [s for s in steps if picked is None or any(c in picked for c in s.cells)]
+    todo = [s for s in chosen if s.action != "done"]
     n_cells = len(spec.cells())
     n_done = sum(cell_done(out, spec, c) for c in spec.cells())
     batched = sum(1 for s in steps if len(s.cells) > 1)
     print(f"{spec.name}: {n_cells} cells ({n_done} done, {n_cells - n_done} to run"
           + (f"; {len(todo)} of their {len(steps)} one-seed programs" if spec.split_seeds else "") + f") in {out}"
-          + (f"; {batched} batched program(s) of several cells" if batched else ""), file=sys.stderr)
+          + (f"; {batched} batched program(s) of several cells" if batched else "")
+          + (f"; --only picks {len(picked)} cell(s), {len(todo)} program(s) of them to run" if picked is not None else ""),
+          file=sys.stderr)
     if a.status:
         print(status(out, steps))
         return 0
     if a.dry_run:
-        for s in steps:
+        for s in chosen:
             print(f"  {s.action:6s} {s.key}: python -m goaljax.train {' '.join(s.argv)}")
         return 0
     failed, took, elsewhere = [], [], []  # took: wall seconds of each program trained in this sitting
@@ -1041,6 +1050,36 @@ def status(out: str, steps: list) -> str:
     else:
         lines.append("  none trained here yet to time")
     return "\n".join(lines + running)
+
+
+def only_cells(spec: Spec, patterns: list) -> set:
+    """The cells ``--only`` picks: those matching every ``flag=value`` of any one pattern
+    (values compared as the cell's label writes them). A malformed pattern, a flag no cell
+    sets or a pattern that picks nothing raises SpecError naming the accepted values."""
+    cells = spec.cells()
+    known = {}
+    for c in cells:
+        for k, v in (("task", c.task),) + tuple(c.values):
+            known.setdefault(k, []).append(str(v))
+    picked = set()
+    for pat in patterns:
+        want = []
+        for part in pat.split(","):
+            k, eq, v = part.strip().partition("=")
+            if not eq or not k or not v:
+                raise SpecError(f"--only {pat!r}: expected flag=value[,flag=value...]")
+            if k not in known:
+                raise SpecError(f"--only {pat!r}: no cell sets {k!r}; the cells set: {', '.join(known)}")
+            if v not in known[k]:
+                raise SpecError(f"--only {pat!r}: no cell has {k}={v}; its values: "
+                                f"{', '.join(dict.fromkeys(known[k]))}")
+            want.append((k, v))
+        got = {c for c in cells if all(str(dict((("task", c.task),) + tuple(c.values)).get(k)) == v
+                                       for k, v in want)}
+        if not got:
+            raise SpecError(f"--only {pat!r} picks no cell (each of its values is some cell's, not all one cell's)")
+        picked |= got
+    return picked
 
 
 def run_step(spec: Spec, out: str, s: Step, i: int, todo: list, took: list) -> int:

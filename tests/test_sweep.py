@@ -592,6 +592,33 @@ def test_programs_limit_trains_that_many_then_stops_and_a_rerun_goes_on(tmp_path
     assert ran == d, ran
 
 
+@pytest.mark.timeout(60)
+def test_only_runs_the_cells_picked_and_a_bad_pick_is_one_line(tmp_path, capsys, monkeypatch):
+    """--only flag=value runs just the matching cells' programs (repeated: any of them); a
+    pattern naming no flag, no value or no cell fails in one line before anything runs."""
+    spec_path = write(tmp_path, BASE + "[grid]\nn_batches = [2, 4, 8]\nlambda2 = [1, 3]\n")
+    out = str(tmp_path / "out")
+    by_cell = {s.cells[0].label: s.d for s in sweep.plan(sweep.load_spec(spec_path), out)}
+    ran = []
+
+    def fake_train(argv):
+        ran.append(argv[argv.index("--logdir") + 1])
+        os.makedirs(ran[-1], exist_ok=True)
+        return 0
+
+    monkeypatch.setattr(train, "main", fake_train)
+    monkeypatch.setattr(sweep, "write_outputs", lambda spec, out: None)
+    for bad, msg in [("n_batches", "expected flag=value"), ("hidden=32", "no cell sets 'hidden'"),
+                     ("n_batches=16", "no cell has n_batches=16; its values: 2, 4, 8"),
+                     ("task=fetch_reach", "no cell has task=fetch_reach")]:
+        assert sweep.main([spec_path, "--out", out, "--only", bad]) == 2
+        err = capsys.readouterr().err
+        assert msg in err and len(err.strip().splitlines()) == 1 and ran == [], (bad, err)
+    assert sweep.main([spec_path, "--out", out, "--only", "n_batches=4,lambda2=3", "--only", "n_batches=8"]) == 0
+    assert sorted(ran) == sorted([by_cell["n_batches=4, lambda2=3"], by_cell["n_batches=8, lambda2=1"],
+                                  by_cell["n_batches=8, lambda2=3"]]), ran
+
+
 def finish_program(s, wall_s):
     """Write one-seed program ``s``'s folder as if goaljax.train had run it in ``wall_s`` seconds."""
     from goaljax import rundir
