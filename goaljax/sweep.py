@@ -576,7 +576,29 @@ def done_as_specified(path: str, spec: Spec, c: Cell, argv: list, seed=None) -> 
     if not os.path.isfile(path):
         return False
     done = rundir.read_json(path)
-    return done.get("argv") == argv and done.get("reused_from") == reused_for(spec, c, seed)
+    if done.get("reused_from") != reused_for(spec, c, seed):
+        return False
+    return done.get("argv") == argv or ran_as(os.path.dirname(path), argv)
+
+
+def ran_as(d: str, argv: list) -> bool:
+    """Whether the finished run in ``d`` ran every setting ``argv`` resolves to (its
+    config.json read as ``Config.from_dict`` reads it: a setting older than the run, as
+    such runs ran it), up to those that do not change what a run computes
+    (``reuse_ignored``). So a spec that comes to name a value its finished cells ran with,
+    as when a default they ran under has since changed, keeps them done; any other change
+    of the command runs the program again."""
+    from goaljax import train
+    from goaljax.config import Config, validate
+
+    try:
+        old = validate(Config.from_dict(rundir.read_config(d))).to_dict()
+        new = train.resolve(argv).to_dict()
+    except (ConfigError, OSError, ValueError, TypeError, KeyError, SystemExit):
+        return False
+    ignored = reuse_ignored()
+    return all(k in ignored.get(sec, ()) or old.get(sec, {}).get(k) == v
+               for sec, fields in new.items() for k, v in fields.items())
 
 
 @functools.lru_cache(maxsize=None)

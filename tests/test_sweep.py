@@ -619,6 +619,26 @@ def test_only_runs_the_cells_picked_and_a_bad_pick_is_one_line(tmp_path, capsys,
                                   by_cell["n_batches=8, lambda2=3"]]), ran
 
 
+@pytest.mark.timeout(60)
+def test_a_spec_naming_the_value_its_finished_cells_ran_keeps_them_done(tmp_path):
+    """A finished program stays done when its spec comes to name a setting it ran with (a
+    default since changed, pinned); a flag that changes what it computes makes it undone."""
+    spec_path = write(tmp_path, "split_seeds = true\n" + BASE + "[grid]\nn_batches = [2]\n")
+    out = str(tmp_path / "out")
+    steps = sweep.plan(sweep.load_spec(spec_path), out)
+    for s in steps:
+        finish_program(s, 60.0)
+
+    def done(extra):
+        spec = sweep.load_spec(write(tmp_path, "split_seeds = true\n" + BASE + extra + "[grid]\nn_batches = [2]\n",
+                                     "s2.toml"))
+        return [d for _, _, _, _, d in sweep.programs(spec, out)]
+
+    assert done("") == [True, True]
+    assert done("polyak = 0.95\n") == [True, True]     # what they ran: the default, now named
+    assert done("polyak = 0.9\n") == [False, False]    # another value: to run again
+
+
 def finish_program(s, wall_s):
     """Write one-seed program ``s``'s folder as if goaljax.train had run it in ``wall_s`` seconds."""
     from goaljax import rundir
