@@ -165,10 +165,11 @@ class GoalConfig:
     imitator_steps: int = _f(40, "imitator steps per iteration while epochs are owed (static cost; none once no seed owes)")
     q_filter_eta: Optional[str] = _f(None, "Q-filter margin eta, or off (default: goal 0.015, Sec. 5.4.2; "
                                            "ddpg_demo 0, Nair et al.'s plain Q(s,a_D) > Q(s,pi))")
-    q_filter_form: str = _f("text", "the Q-filter's margin: text keeps a demo row iff Q(s,a_D) > Q(s,pi) + eta|Q(s,pi)| "
-                                    "(Sec. 4.1's words: the demo must be significantly better); printed iff "
-                                    "Q(s,a_D) > Q(s,pi) - eta|Q(s,pi)| (the formula as printed: only rows where "
-                                    "the policy is significantly better are dropped)")
+    q_filter_form: str = _f("printed", "the Q-filter's margin: printed keeps a demo row iff "
+                                       "Q(s,a_D) > Q(s,pi) - eta|Q(s,pi)| (Sec. 4.1's formula: only rows where the "
+                                       "policy is significantly better are dropped); text iff "
+                                       "Q(s,a_D) > Q(s,pi) + eta|Q(s,pi)| (its words: the demo must be "
+                                       "significantly better; the default before)")
     lambda2: float = _f(3.0, "weight of L_e against our unit-weight DDPG actor loss: the paper's 0.003 "
                              "on baselines' demo-mode scale (RL term x 0.001); 0.003 here is the literal value")
     lambda2_decay: float = _f(0.98, "lambda2 is multiplied by this every lambda2_every episodes")
@@ -246,8 +247,8 @@ class Config:
                       BaselinesConfig(**d.get("baselines", {})))
 
 
-# what runs saved before these settings existed did
-LEGACY_GOAL = {"demo_in_batch": False}
+# what runs saved before these settings existed (or changed default) did
+LEGACY_GOAL = {"demo_in_batch": False, "q_filter_form": "text"}
 
 
 # Query threshold on OUR confidence scale (docs/goal.md, "Query threshold"): the paper's

@@ -31,10 +31,11 @@ Decisions where the paper is silent (also in docs/goal.md):
   (every early failure may be queried), L_e = 0 and PGS priorities are uniform.
 * A demo that misses its goal keeps its relabeled (achieved-goal) examples but not the
   examples for the missed goal itself (they would teach a failure).
-* The Q-filter keeps a sample iff Q(s,f,g) > Q(s,π,g) + η|Q(s,π,g)|. The printed formula
-  has the opposite sign, which contradicts the text ("ensure that a transition provided
-  by the demonstrator is significantly better") and Table 2: a large η must ignore demos
-  that are only slightly better.
+* The Q-filter (Eq. 1) keeps a sample iff Q(s,f,g) > Q(s,π,g) − η|Q(s,π,g)|, the formula
+  as printed (``--q_filter_form printed``, the default). The words beside it ("ensure that
+  a transition provided by the demonstrator is significantly better") ask for + η|Q|
+  (``text``, the default until the printed form measured better at the paper's η on
+  fetch_push and fetch_pick_place).
 * c is averaged over action dimensions, and over ``score_steps`` evenly spaced steps of
   the episode (all H with ``--score_steps 0``): the mean of Eq. 3, estimated.
 """

@@ -155,7 +155,7 @@ def test_q_filter_both_sides_of_margin():
 
 def test_goal_imitation_loss_filters_by_the_chosen_form():
     """--q_filter_form reaches GoAL's L_e: the rows it keeps are q_filter_mask's on the critic."""
-    tr_text, tr_printed = _trainer(q_filter_eta="0.5"), _trainer(q_filter_eta="0.5", q_filter_form="printed")
+    tr_text, tr_printed = _trainer(q_filter_eta="0.5", q_filter_form="text"), _trainer(q_filter_eta="0.5", q_filter_form="printed")
     c = jax.jit(tr_text.init)(jax.random.PRNGKey(0))
     k = jax.random.split(jax.random.PRNGKey(1), 4)
     o, g = jax.random.normal(k[0], (64, 2)), jax.random.normal(k[1], (64, 2))
@@ -344,8 +344,10 @@ def test_algorithm_dependent_defaults_and_legacy_configs():
     mine = resolve_defaults(Config(run=RunConfig(algo="ddpg_demo"), goal=GoalConfig(q_filter_eta="off")))
     assert mine.goal.q_filter_eta == "off" and resolve_defaults(mine) == mine  # given values kept; idempotent
     old = goal.to_dict()
-    del old["goal"]["demo_in_batch"]  # a config.json written before the setting existed
-    assert Config.from_dict(old).goal.demo_in_batch is False  # what that run did
+    del old["goal"]["demo_in_batch"], old["goal"]["q_filter_form"]  # a config.json written before they existed
+    legacy = Config.from_dict(old).goal
+    assert legacy.demo_in_batch is False and legacy.q_filter_form == "text"  # what that run did
+    assert goal.goal.q_filter_form == "printed"  # today's default
 
 
 @pytest.mark.timeout(600)
