@@ -571,34 +571,51 @@ def cell_dir(out: str, c: Cell) -> str:
 
 
 def done_as_specified(path: str, spec: Spec, c: Cell, argv: list, seed=None) -> bool:
-    """``path`` (a DONE file) records ``argv`` and the run the spec reuses for ``c``'s
-    program (``seed``: split_seeds' one seed; or none)."""
+    """``path`` (a DONE file) records the run the spec reuses for ``c``'s program (``seed``:
+    split_seeds' one seed; or none) and either ``argv`` or another command that ran every
+    setting ``argv`` resolves to (``settings_differ``): a spec that comes to name a value
+    its finished cells ran with, as when a default they ran under has since changed, keeps
+    them done; any other change of the command runs the program again. A DONE that records
+    ``argv`` itself but whose run's settings are not what ``argv`` resolves to today (a
+    default changed since) is a SpecError naming them, so a rerun never passes it off as
+    today's."""
     if not os.path.isfile(path):
         return False
     done = rundir.read_json(path)
     if done.get("reused_from") != reused_for(spec, c, seed):
         return False
-    return done.get("argv") == argv or ran_as(os.path.dirname(path), argv)
+    d = os.path.dirname(path)
+    diffs = settings_differ(d, argv)
+    if done.get("argv") != argv:
+        return diffs == []
+    if diffs:
+        more = f" (and {len(diffs) - 3} more)" if len(diffs) > 3 else ""
+        raise SpecError(f"{d}: finished under settings its command no longer resolves to ({'; '.join(diffs[:3])}{more}); "
+                        f"name them in the spec to keep it, or move the folder away to run it again")
+    return True
 
 
-def ran_as(d: str, argv: list) -> bool:
-    """Whether the finished run in ``d`` ran every setting ``argv`` resolves to (its
-    config.json read as ``Config.from_dict`` reads it: a setting older than the run, as
-    such runs ran it), up to those that do not change what a run computes
-    (``reuse_ignored``). So a spec that comes to name a value its finished cells ran with,
-    as when a default they ran under has since changed, keeps them done; any other change
-    of the command runs the program again."""
+def settings_differ(d: str, argv: list) -> typing.Optional[list]:
+    """The settings of the finished run in ``d`` (its config.json read as
+    ``Config.from_dict`` reads it: a setting older than the run, as such runs ran it) that
+    differ from what ``argv`` resolves to today, up to those that do not change what a run
+    computes (``reuse_ignored``; for DDPG and DDPG+HER the demo and imitator sections,
+    which they do not read), as "name = value there, value now"; None if either does not
+    read."""
     from goaljax import train
+    from goaljax.algos import needs_demonstrator
     from goaljax.config import Config, validate
 
     try:
         old = validate(Config.from_dict(rundir.read_config(d))).to_dict()
         new = train.resolve(argv).to_dict()
     except (ConfigError, OSError, ValueError, TypeError, KeyError, SystemExit):
-        return False
+        return None
     ignored = reuse_ignored()
-    return all(k in ignored.get(sec, ()) or old.get(sec, {}).get(k) == v
-               for sec, fields in new.items() for k, v in fields.items())
+    return [f"{k} = {old.get(sec, {}).get(k)!r} there, {v!r} now"
+            for sec, fields in new.items()
+            if not (sec in ("goal", "baselines") and not needs_demonstrator(new["run"]["algo"]))
+            for k, v in fields.items() if k not in ignored.get(sec, ()) and old.get(sec, {}).get(k) != v]
 
 
 @functools.lru_cache(maxsize=None)

@@ -620,9 +620,10 @@ def test_only_runs_the_cells_picked_and_a_bad_pick_is_one_line(tmp_path, capsys,
 
 
 @pytest.mark.timeout(60)
-def test_a_spec_naming_the_value_its_finished_cells_ran_keeps_them_done(tmp_path):
+def test_a_spec_naming_the_value_its_finished_cells_ran_keeps_them_done(tmp_path, capsys):
     """A finished program stays done when its spec comes to name a setting it ran with (a
-    default since changed, pinned); a flag that changes what it computes makes it undone."""
+    default since changed, pinned); a flag that changes what it computes makes it undone; one
+    that ran under a default since changed, its spec silent, stops the sweep in one line."""
     spec_path = write(tmp_path, "split_seeds = true\n" + BASE + "[grid]\nn_batches = [2]\n")
     out = str(tmp_path / "out")
     steps = sweep.plan(sweep.load_spec(spec_path), out)
@@ -637,6 +638,16 @@ def test_a_spec_naming_the_value_its_finished_cells_ran_keeps_them_done(tmp_path
     assert done("") == [True, True]
     assert done("polyak = 0.95\n") == [True, True]     # what they ran: the default, now named
     assert done("polyak = 0.9\n") == [False, False]    # another value: to run again
+    # a program that ran under another default (its config.json says 0.9; the command does
+    # not name it): the sweep stops in one line before anything runs, naming the setting
+    cfg_path = os.path.join(steps[1].d, "config.json")
+    cfg = json.load(open(cfg_path))
+    cfg["ddpg"]["polyak"] = 0.9
+    open(cfg_path, "w").write(json.dumps(cfg))
+    assert sweep.main([spec_path, "--out", out, "--table_only"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "polyak = 0.9 there, 0.95 now" in err and steps[1].d in err, err
+    assert done("polyak = 0.9\n") == [False, True]     # named in the spec: that one is kept
 
 
 def finish_program(s, wall_s):
