@@ -603,7 +603,6 @@ def settings_differ(d: str, argv: list) -> typing.Optional[list]:
     which they do not read), as "name = value there, value now"; None if either does not
     read."""
     from goaljax import train
-    from goaljax.algos import needs_demonstrator
     from goaljax.config import Config, validate
 
     try:
@@ -611,11 +610,22 @@ def settings_differ(d: str, argv: list) -> typing.Optional[list]:
         new = train.resolve(argv).to_dict()
     except (ConfigError, OSError, ValueError, TypeError, KeyError, SystemExit):
         return None
-    ignored = reuse_ignored()
     return [f"{k} = {old.get(sec, {}).get(k)!r} there, {v!r} now"
-            for sec, fields in new.items()
-            if not (sec in ("goal", "baselines") and not needs_demonstrator(new["run"]["algo"]))
-            for k, v in fields.items() if k not in ignored.get(sec, ()) and old.get(sec, {}).get(k) != v]
+            for sec, k, v in compared_settings(new, reuse_ignored()) if old.get(sec, {}).get(k) != v]
+
+
+def compared_settings(new: dict, ignored: dict):
+    """(section, name, value) of each setting of the resolved config ``new`` (``to_dict``)
+    that two runs must share to compute the same: all but ``ignored``'s and, for DDPG and
+    DDPG+HER, the demo and imitator sections, which they do not read."""
+    from goaljax.algos import needs_demonstrator
+
+    skip = () if needs_demonstrator(new["run"]["algo"]) else ("goal", "baselines")
+    for sec, fields in new.items():
+        if sec not in skip:
+            for k, v in fields.items():
+                if k not in ignored.get(sec, ()):
+                    yield sec, k, v
 
 
 @functools.lru_cache(maxsize=None)
@@ -676,20 +686,22 @@ def programs(spec: Spec, out: str):
             argv, done = program_state(spec, out, d, cells, None)
             yield d, cells, argv, None, done
         return
+    merged = [cell_done(out, spec, c) for c in spec.cells()]  # each cell's seeds merged: all done
     for s in range(spec.seed, spec.seed + spec.seeds):  # seed by seed: every cell has a seed early
-        for c in spec.cells():
+        for c, whole in zip(spec.cells(), merged):
             d = seed_dir(out, c, s)
-            argv, done = program_state(spec, out, d, [c], s)
+            argv, done = program_state(spec, out, d, [c], s, whole)
             yield d, [c], argv, s, done
 
 
-def program_state(spec: Spec, out: str, d: str, cells: list, seed) -> tuple:
+def program_state(spec: Spec, out: str, d: str, cells: list, seed, merged: typing.Optional[bool] = None) -> tuple:
     """(argv, done) of the program in folder ``d`` (``seed``: split_seeds' one seed), read
-    from disk now."""
+    from disk now (``merged``: whether its cell's seeds are merged as done, if already read)."""
     if seed is None:
         return spec.group_argv(cells, d), all(cell_done(out, spec, c) for c in cells)
     c = cells[0]
-    return spec.argv(c, d, seed), cell_done(out, spec, c) or seed_done(spec, c, d, seed)
+    whole = cell_done(out, spec, c) if merged is None else merged
+    return spec.argv(c, d, seed), whole or seed_done(spec, c, d, seed)
 
 
 def merge_seeds(spec: Spec, out: str, c: Cell) -> None:
@@ -803,7 +815,6 @@ def reuse_check(spec: Spec, c: Cell, argv: list, seeds: list, run: str) -> dict:
     SpecError naming the first differences otherwise; else {"run", "rows_to", "assumed",
     "run_commit"}."""
     from goaljax import train
-    from goaljax.algos import needs_demonstrator
     from goaljax.config import Config, validate
     from goaljax.envs import resolve_physics, task as task_of
 
@@ -823,18 +834,13 @@ def reuse_check(spec: Spec, c: Cell, argv: list, seeds: list, run: str) -> dict:
     if new["goal"]["query_rule"] != "paced":  # derived from the run's length; only the paced rule reads it
         ignored["goal"] = {"query_spread"}
     diffs, assumed = [], []
-    for sec, fields in new.items():
-        if sec in ("goal", "baselines") and not needs_demonstrator(new["run"]["algo"]):
-            continue  # demos, imitators, discriminators: DDPG and DDPG+HER read none of these
-        for k, v in fields.items():
-            if k in ignored.get(sec, ()):
-                continue
-            recorded = k in saved.get(sec, {})
-            if not recorded:
-                assumed.append(f"{sec}.{k}")
-            if old[sec][k] != v:  # an unrecorded one compared as what such runs ran with
-                diffs.append(f"{k} = {old[sec][k]!r} {'there' if recorded else '(not recorded there: assumed)'}"
-                             f", {v!r} in the cell")
+    for sec, k, v in compared_settings(new, ignored):
+        recorded = k in saved.get(sec, {})
+        if not recorded:
+            assumed.append(f"{sec}.{k}")
+        if old[sec][k] != v:  # an unrecorded one compared as what such runs ran with
+            diffs.append(f"{k} = {old[sec][k]!r} {'there' if recorded else '(not recorded there: assumed)'}"
+                         f", {v!r} in the cell")
     res = saved.get("resolved", {})
     if task_of(c.task).physical and res.get("physics") is not None:
         backend = resolve_physics(new["env"]["physics"])
