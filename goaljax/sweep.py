@@ -616,15 +616,25 @@ def settings_differ(d: str, argv: list) -> typing.Optional[list]:
 
 def compared_settings(new: dict, ignored: dict):
     """(section, name, value) of each setting of the resolved config ``new`` (``to_dict``)
-    that two runs must share to compute the same: all but ``ignored``'s and, for DDPG and
-    DDPG+HER, the demo and imitator sections, which they do not read."""
+    that two runs must share to compute the same: all but ``ignored``'s and those ``new``
+    does not read: for DDPG and DDPG+HER the demo and imitator sections; ``query_spread``
+    (derived from the run's length) but under the paced rule; ``q_filter_form`` where the
+    Q-filter's margin is 0 or off and no grid varies it (the two forms differ only in the
+    sign of eta|Q|: DDPG+Demo's and goalGAIL's default eta 0 keeps the same rows)."""
     from goaljax.algos import needs_demonstrator
+    from goaljax.config import number_or_off
 
     skip = () if needs_demonstrator(new["run"]["algo"]) else ("goal", "baselines")
+    unread = set()
+    g = new.get("goal", {})
+    if g.get("query_rule") != "paced":
+        unread.add(("goal", "query_spread"))
+    if not number_or_off(g.get("q_filter_eta"), "q_filter_eta") and "q_filter_eta" not in (new["run"].get("grid") or ""):
+        unread.add(("goal", "q_filter_form"))
     for sec, fields in new.items():
         if sec not in skip:
             for k, v in fields.items():
-                if k not in ignored.get(sec, ()):
+                if k not in ignored.get(sec, ()) and (sec, k) not in unread:
                     yield sec, k, v
 
 
@@ -810,8 +820,8 @@ def reuse_check(spec: Spec, c: Cell, argv: list, seeds: list, run: str) -> dict:
     with, ``Config.from_dict``'s legacy value or today's default, and listed as assumed;
     for DDPG and DDPG+HER the demo and imitator sections are not compared, as they read
     none of them), and each seed's evaluations must reach the cell's env steps (rounded
-    up to whole chunks, as goaljax.train rounds). ``query_spread``, which defaults to half
-    the run's length, is compared only under the paced rule, the one that reads it.
+    up to whole chunks, as goaljax.train rounds). Settings the cell does not read are not
+    compared (``compared_settings``).
     SpecError naming the first differences otherwise; else {"run", "rows_to", "assumed",
     "run_commit"}."""
     from goaljax import train
@@ -830,11 +840,8 @@ def reuse_check(spec: Spec, c: Cell, argv: list, seeds: list, run: str) -> dict:
         new = train.resolve(argv).to_dict()
     except ConfigError as e:
         raise SpecError(f"cell {c.key}: {e}")
-    ignored = reuse_ignored()
-    if new["goal"]["query_rule"] != "paced":  # derived from the run's length; only the paced rule reads it
-        ignored["goal"] = {"query_spread"}
     diffs, assumed = [], []
-    for sec, k, v in compared_settings(new, ignored):
+    for sec, k, v in compared_settings(new, reuse_ignored()):
         recorded = k in saved.get(sec, {})
         if not recorded:
             assumed.append(f"{sec}.{k}")

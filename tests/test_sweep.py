@@ -620,6 +620,25 @@ def test_only_runs_the_cells_picked_and_a_bad_pick_is_one_line(tmp_path, capsys,
 
 
 @pytest.mark.timeout(60)
+def test_settings_a_cell_does_not_read_are_not_compared():
+    """Reuse and the done check compare what a cell reads: not the demo sections for
+    DDPG+HER, not query_spread but under the paced rule, and not the Q-filter's form
+    where its margin is 0 or off (q + 0|q| = q - 0|q|) unless a grid varies the margin."""
+    def compared(*flags):
+        cfg = train.resolve(["--task", "point2d", "--total_env_steps", "800", *flags]).to_dict()
+        return {(sec, k) for sec, k, _ in sweep.compared_settings(cfg, {})}
+
+    form, spread = ("goal", "q_filter_form"), ("goal", "query_spread")
+    assert form not in compared("--algo", "ddpg_demo")  # its default margin: 0
+    assert form in compared("--algo", "ddpg_demo", "--q_filter_eta", "0.015")
+    assert form in compared("--algo", "ddpg_demo", "--grid", "q_filter_eta=0,0.015")
+    assert form in compared("--algo", "goal") and form not in compared("--algo", "goal", "--q_filter_eta", "off")
+    assert spread not in compared("--algo", "goal") and spread in compared("--algo", "goal", "--query_rule", "paced")
+    assert ("ddpg", "batch_size") in compared("--algo", "her")
+    assert not any(sec == "goal" for sec, _ in compared("--algo", "her"))
+
+
+@pytest.mark.timeout(60)
 def test_a_spec_naming_the_value_its_finished_cells_ran_keeps_them_done(tmp_path, capsys):
     """A finished program stays done when its spec comes to name a setting it ran with (a
     default since changed, pinned); a flag that changes what it computes makes it undone; one
