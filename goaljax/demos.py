@@ -118,16 +118,17 @@ def demo_sample(om: DemoBuffer, key, batch: int, window: int, member_window=None
     return om.data.obs[d, i], g, om.data.u[d, i]
 
 
-def q_filter_mask(q_demo, q_pi, eta: float, form: str = "text"):
+def q_filter_mask(q_demo, q_pi, eta: float, form: str):
     """Sec. 4.1's Q-filter. ``form`` "text": keep iff Q(s,f,g) > Q(s,π,g) + η|Q(s,π,g)|, the
     demo significantly better (the sign Sec. 4.1's and 5.4.2's words give); "printed":
     keep iff Q(s,f,g) > Q(s,π,g) − η|Q(s,π,g)|, the formula as printed (and Sec. 2's "filter
-    transitions where the agent action is significantly better"). See docs/goal.md."""
+    transitions where the agent action is significantly better"; ``--q_filter_form``'s
+    default). See docs/goal.md."""
     margin = eta * jnp.abs(q_pi)
     return q_demo > (q_pi + margin if form == "text" else q_pi - margin)
 
 
-def q_filter(nets, critic_params, eta, o, g, u_demo, u_pi, form: str = "text"):
+def q_filter(nets, critic_params, eta, o, g, u_demo, u_pi, form: str):
     """``q_filter_mask`` on normalized inputs; all rows kept when ``eta`` is None (off)."""
     if eta is None:
         return jnp.ones(o.shape[0], bool)

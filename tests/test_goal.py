@@ -141,13 +141,13 @@ def test_q_filter_both_sides_of_margin():
     q_pi = jnp.asarray([-10.0, -10.0, -10.0, 0.0, -2.0, -10.0, -10.0])
     q_demo = jnp.asarray([-9.0, -9.9, -9.8, 0.1, -2.0, -10.1, -10.2])
     # eta = 0.015: margin 0.15 at Q = -10: -9 passes, -9.9 does not (only 0.1 better), -9.8 passes (0.2)
-    np.testing.assert_array_equal(np.asarray(dm.q_filter_mask(q_demo, q_pi, 0.015)), [1, 0, 1, 1, 0, 0, 0])
-    np.testing.assert_array_equal(np.asarray(dm.q_filter_mask(q_demo, q_pi, 0.0)), [1, 1, 1, 1, 0, 0, 0])
+    np.testing.assert_array_equal(np.asarray(dm.q_filter_mask(q_demo, q_pi, 0.015, "text")), [1, 0, 1, 1, 0, 0, 0])
+    np.testing.assert_array_equal(np.asarray(dm.q_filter_mask(q_demo, q_pi, 0.0, "text")), [1, 1, 1, 1, 0, 0, 0])
     # the printed formula: Q_D > Q_pi - 0.15 at Q = -10, so a demo 0.1 worse (-10.1) passes and 0.2 worse
     # (-10.2) does not; at Q = 0 the margin is 0; -2.0 passes, within 0.03 of -2
     np.testing.assert_array_equal(np.asarray(dm.q_filter_mask(q_demo, q_pi, 0.015, "printed")), [1, 1, 1, 1, 1, 1, 0])
     np.testing.assert_array_equal(np.asarray(dm.q_filter_mask(q_demo, q_pi, 0.0, "printed")),
-                                  np.asarray(dm.q_filter_mask(q_demo, q_pi, 0.0)))
+                                  np.asarray(dm.q_filter_mask(q_demo, q_pi, 0.0, "text")))
     from goaljax.config import number_or_off
 
     assert number_or_off("off", "q_filter_eta") is None and number_or_off("0.03", "q_filter_eta") == 0.03
