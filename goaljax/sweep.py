@@ -65,7 +65,8 @@ can be fitted to the time left (the same command later goes on); ``--time_limit 
 starts only the programs that the pace seen (``estimate_minutes``) says end within S
 seconds (``--untimed_minutes M`` is the pace assumed while none has been timed);
 ``--status`` says how many programs are done, running and left, and how long the
-trained ones took. ``--only flag=value[,flag=value...]`` (repeatable: any of them) runs
+trained ones took. ``kill -USR1`` a worker to let it finish the program it runs and
+start no other (SIGINT/SIGTERM stop the program itself, at a checkpoint). ``--only flag=value[,flag=value...]`` (repeatable: any of them) runs
 only the cells whose flags have those values (``task=`` names a task), so that the cells
 one choice still open does not touch can run first; the table still has every cell.
 
@@ -112,6 +113,7 @@ import itertools
 import json
 import math
 import os
+import signal
 import sys
 import time
 import tomllib
@@ -961,52 +963,61 @@ def main(argv=None) -> int:
         return 0
     failed, took, elsewhere = [], [], []  # took: wall seconds of each program trained in this sitting
     trained, no_time = 0, 0
-    for i, s in enumerate([] if a.table_only else todo):
-        seed = "" if s.seed is None else f" seed {s.seed}"
-        if a.programs is not None and trained >= a.programs:
-            print(f"sweep: {trained} program(s) trained, the --programs limit; {len(todo) - i} left for "
-                  "another run of the same command", file=sys.stderr, flush=True)
-            break
-        if a.time_limit is not None and s.action in ("run", "resume", "restart"):
-            took_min = trained_minutes(out, steps)
-            est = estimate_minutes(s, took_min, a.untimed_minutes)
-            left_s = a.time_limit - (time.time() - t_start)
-            if est is not None and est * 60 > left_s:
-                pace = "at the pace seen" if took_min else "at --untimed_minutes"
-                print(f"[{i + 1}/{len(todo)}] {s.key}{seed}: not started, ~{est:.0f} min {pace} and "
-                      f"{max(left_s, 0) / 60:.0f} min left of --time_limit", file=sys.stderr, flush=True)
-                no_time += 1
-                continue
-        claim = rundir.Claim(claim_path(out, s.d))
-        holder = None
-        if not claim.take():  # another worker of this sweep runs it
-            holder = claim.holder() or -1
-        elif os.path.isdir(s.d) and (holder := rundir.lock_holder(s.d)) is not None:
-            claim.release()  # a goaljax.train run in its folder, started by hand or by an older sweep
-        if holder is not None:
-            print(f"[{i + 1}/{len(todo)}] {s.key}{seed}: skipped, another process is running it "
-                  f"(PID {holder if holder > 0 else 'unknown'})", file=sys.stderr, flush=True)
-            elsewhere.append(s)
-            continue
-        try:
-            s = replan(spec, out, s)
-            if s.action == "wait":
-                print(f"[{i + 1}/{len(todo)}] {s.key}{seed}: waiting, the run it reuses "
-                      f"({reused_for(spec, s.cells[0], s.seed)}) is still being written", file=sys.stderr, flush=True)
+    drain = DrainOnSignal()
+    try:
+        for i, s in enumerate([] if a.table_only else todo):
+            seed = "" if s.seed is None else f" seed {s.seed}"
+            if drain.asked:
+                print(f"sweep: stopped on SIGUSR1 between programs; {len(todo) - i} left for another run of "
+                      "the same command", file=sys.stderr, flush=True)
+                break
+            if a.programs is not None and trained >= a.programs:
+                print(f"sweep: {trained} program(s) trained, the --programs limit; {len(todo) - i} left for "
+                      "another run of the same command", file=sys.stderr, flush=True)
+                break
+            if a.time_limit is not None and s.action in ("run", "resume", "restart"):
+                took_min = trained_minutes(out, steps)
+                est = estimate_minutes(s, took_min, a.untimed_minutes)
+                left_s = a.time_limit - (time.time() - t_start)
+                if est is not None and est * 60 > left_s:
+                    pace = "at the pace seen" if took_min else "at --untimed_minutes"
+                    print(f"[{i + 1}/{len(todo)}] {s.key}{seed}: not started, ~{est:.0f} min {pace} and "
+                          f"{max(left_s, 0) / 60:.0f} min left of --time_limit", file=sys.stderr, flush=True)
+                    no_time += 1
+                    continue
+            claim = rundir.Claim(claim_path(out, s.d))
+            holder = None
+            if not claim.take():  # another worker of this sweep runs it
+                holder = claim.holder() or -1
+            elif os.path.isdir(s.d) and (holder := rundir.lock_holder(s.d)) is not None:
+                claim.release()  # a goaljax.train run in its folder, started by hand or by an older sweep
+            if holder is not None:
+                print(f"[{i + 1}/{len(todo)}] {s.key}{seed}: skipped, another process is running it "
+                      f"(PID {holder if holder > 0 else 'unknown'})", file=sys.stderr, flush=True)
                 elsewhere.append(s)
                 continue
-            code = run_step(spec, out, s, i, todo, took)
-            trained += s.action in ("run", "resume", "restart")
-        except SpecError as e:
-            print(f"error: {a.spec}: {e}", file=sys.stderr)
-            return 2
-        finally:
-            claim.release()
-        if code in STOPPED:  # the run was stopped by a signal (with a checkpoint): so is the sweep
-            print(f"sweep stopped at {s.key}; run the same command again to go on", file=sys.stderr)
-            return code
-        if code != 0:
-            failed.append((s, code))
+            try:
+                s = replan(spec, out, s)
+                if s.action == "wait":
+                    print(f"[{i + 1}/{len(todo)}] {s.key}{seed}: waiting, the run it reuses "
+                          f"({reused_for(spec, s.cells[0], s.seed)}) is still being written", file=sys.stderr,
+                          flush=True)
+                    elsewhere.append(s)
+                    continue
+                code = run_step(spec, out, s, i, todo, took)
+                trained += s.action in ("run", "resume", "restart")
+            except SpecError as e:
+                print(f"error: {a.spec}: {e}", file=sys.stderr)
+                return 2
+            finally:
+                claim.release()
+            if code in STOPPED:  # the run was stopped by a signal (with a checkpoint): so is the sweep
+                print(f"sweep stopped at {s.key}; run the same command again to go on", file=sys.stderr)
+                return code
+            if code != 0:
+                failed.append((s, code))
+    finally:
+        drain.restore()
     write_outputs(spec, out)
     if no_time:
         print(f"sweep: {no_time} program(s) not started for --time_limit; the same command later goes on",
@@ -1020,6 +1031,30 @@ def main(argv=None) -> int:
               file=sys.stderr)
         return 1
     return 0
+
+
+class DrainOnSignal:
+    """SIGUSR1 (where the platform has it, in the main thread) sets ``asked``: the worker
+    ends the program it is running and starts no other. ``restore`` puts the previous
+    handler back."""
+
+    def __init__(self):
+        self.asked, self.previous = False, None
+        sig = getattr(signal, "SIGUSR1", None)
+        if sig is not None:
+            try:
+                self.previous = signal.signal(sig, self.ask)
+            except ValueError:  # not the main thread: no way to ask
+                pass
+
+    def ask(self, signum, frame):
+        self.asked = True
+        print("sweep: SIGUSR1: finishing the running program, then stopping", file=sys.stderr, flush=True)
+
+    def restore(self):
+        if self.previous is not None:
+            signal.signal(signal.SIGUSR1, self.previous)
+            self.previous = None
 
 
 def last_row(d: str) -> typing.Optional[dict]:

@@ -4,6 +4,7 @@ every cell, tabulates mean ± SD over seeds, and a finished sweep rerun does no 
 import dataclasses
 import json
 import os
+import signal
 
 import pytest
 
@@ -617,6 +618,30 @@ def test_only_runs_the_cells_picked_and_a_bad_pick_is_one_line(tmp_path, capsys,
     assert sweep.main([spec_path, "--out", out, "--only", "n_batches=4,lambda2=3", "--only", "n_batches=8"]) == 0
     assert sorted(ran) == sorted([by_cell["n_batches=4, lambda2=3"], by_cell["n_batches=8, lambda2=1"],
                                   by_cell["n_batches=8, lambda2=3"]]), ran
+
+
+@pytest.mark.timeout(60)
+def test_sigusr1_lets_the_running_program_end_and_starts_no_other(tmp_path, capsys, monkeypatch):
+    """kill -USR1 on a worker: the program it runs finishes (and is done), the next is not
+    started, the sweep ends normally with its handler put back; the same command goes on."""
+    ran = []
+    fake = one_seed_trainer(ran)
+
+    def asked_during_the_first(argv):
+        if not ran:
+            os.kill(os.getpid(), signal.SIGUSR1)
+        return fake(argv)
+
+    monkeypatch.setattr(train, "main", asked_during_the_first)
+    spec, out = write(tmp_path, "split_seeds = true\n" + BASE), str(tmp_path / "out")
+    before = signal.getsignal(signal.SIGUSR1)
+    assert sweep.main([spec, "--out", out]) == 0
+    err = capsys.readouterr().err
+    assert len(ran) == 1 and os.path.isfile(os.path.join(ran[0], sweep.DONE))
+    assert "stopped on SIGUSR1 between programs; 1 left" in err, err
+    assert signal.getsignal(signal.SIGUSR1) is before
+    assert sweep.main([spec, "--out", out]) == 0 and len(ran) == 2
+    assert os.path.isfile(os.path.join(out, "cells", "point2d", sweep.DONE))  # both seeds: merged
 
 
 @pytest.mark.timeout(60)
