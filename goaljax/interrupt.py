@@ -6,6 +6,11 @@ also read by a watcher thread: it says at once that the run will stop after this
 and on a second signal ends the process there (``os._exit``: the last checkpoint stays
 the newest, a checkpoint being written is left as a temporary folder the next resume
 removes). Exit codes follow the shell's convention: 128 + the signal (130, 143).
+
+A loop of runs (``goaljax.sweep``) handles the signals itself between runs and records a
+stop asked for there in ``PENDING``; a run that starts while one is pending takes it as
+its first signal (it stops after its first chunk, with a checkpoint), so a signal that
+lands while a run is still starting up is not lost.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ import sys
 import threading
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
+PENDING = {"signum": None}  # a stop a loop of runs was asked for between runs (goaljax.sweep)
 
 
 def exit_code(signum: int) -> int:
@@ -68,6 +74,10 @@ class StopRequests:
                     self._note(b)
 
     def __enter__(self):
+        if PENDING["signum"] is not None and self.signum is None:  # asked for before this run installed its own
+            self.signum, self.count = PENDING["signum"], 1
+            print(f"{signal.Signals(self.signum).name} received while the run started: stopping after the first "
+                  "chunk, with a checkpoint", file=sys.stderr, flush=True)
         if threading.current_thread() is not threading.main_thread():
             return self  # signals are delivered to the main thread only: nothing to install
         r, w = os.pipe()

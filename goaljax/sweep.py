@@ -66,7 +66,8 @@ starts only the programs that the pace seen (``estimate_minutes``) says end with
 seconds (``--untimed_minutes M`` is the pace assumed while none has been timed);
 ``--status`` says how many programs are done, running and left, and how long the
 trained ones took. ``kill -USR1`` a worker to let it finish the program it runs and
-start no other (SIGINT/SIGTERM stop the program itself, at a checkpoint). ``--only flag=value[,flag=value...]`` (repeatable: any of them) runs
+start no other; SIGINT/SIGTERM stop the running program at its next checkpoint and the
+sweep with it (between programs: before the next; ``SweepSignals``). ``--only flag=value[,flag=value...]`` (repeatable: any of them) runs
 only the cells whose flags have those values (``task=`` names a task), so that the cells
 one choice still open does not touch can run first; the table still has every cell.
 
@@ -115,6 +116,7 @@ import math
 import os
 import signal
 import sys
+import threading
 import time
 import tomllib
 import typing
@@ -963,11 +965,18 @@ def main(argv=None) -> int:
         return 0
     failed, took, elsewhere = [], [], []  # took: wall seconds of each program trained in this sitting
     trained, no_time = 0, 0
-    drain = DrainOnSignal()
+    sigs = SweepSignals()
     try:
         for i, s in enumerate([] if a.table_only else todo):
             seed = "" if s.seed is None else f" seed {s.seed}"
-            if drain.asked:
+            if sigs.stop is not None:
+                from goaljax.interrupt import exit_code
+
+                write_outputs(spec, out)
+                print(f"sweep stopped by {signal.Signals(sigs.stop).name} between programs; {len(todo) - i} left: "
+                      "run the same command again to go on", file=sys.stderr, flush=True)
+                return exit_code(sigs.stop)
+            if sigs.drain:
                 print(f"sweep: stopped on SIGUSR1 between programs; {len(todo) - i} left for another run of "
                       "the same command", file=sys.stderr, flush=True)
                 break
@@ -1017,7 +1026,7 @@ def main(argv=None) -> int:
             if code != 0:
                 failed.append((s, code))
     finally:
-        drain.restore()
+        sigs.restore()
     write_outputs(spec, out)
     if no_time:
         print(f"sweep: {no_time} program(s) not started for --time_limit; the same command later goes on",
@@ -1033,28 +1042,47 @@ def main(argv=None) -> int:
     return 0
 
 
-class DrainOnSignal:
-    """SIGUSR1 (where the platform has it, in the main thread) sets ``asked``: the worker
-    ends the program it is running and starts no other. ``restore`` puts the previous
-    handler back."""
+class SweepSignals:
+    """The sweep's own signal handling between programs (a program's ``goaljax.train``
+    installs its own while it runs and puts these back after). SIGINT or SIGTERM sets
+    ``stop`` (and ``interrupt.PENDING``, which a program still starting up takes as its
+    own: it stops after its first chunk, with a checkpoint); again, the process ends at
+    once. SIGUSR1 sets ``drain``: the running program ends as usual and no other starts.
+    Without these a sweep started in the background, where the shell ignores SIGINT,
+    would drop a SIGINT between programs. Installed only in the main thread;
+    ``restore`` puts the previous handlers back."""
 
     def __init__(self):
-        self.asked, self.previous = False, None
-        sig = getattr(signal, "SIGUSR1", None)
-        if sig is not None:
-            try:
-                self.previous = signal.signal(sig, self.ask)
-            except ValueError:  # not the main thread: no way to ask
-                pass
+        self.stop, self.drain, self.previous = None, False, {}
+        if threading.current_thread() is not threading.main_thread():
+            return
+        for name in ("SIGINT", "SIGTERM", "SIGUSR1"):
+            sig = getattr(signal, name, None)
+            if sig is not None:
+                self.previous[sig] = signal.signal(sig, self.note)
 
-    def ask(self, signum, frame):
-        self.asked = True
-        print("sweep: SIGUSR1: finishing the running program, then stopping", file=sys.stderr, flush=True)
+    def note(self, signum, frame):
+        from goaljax import interrupt
+
+        name = signal.Signals(signum).name
+        if signum == getattr(signal, "SIGUSR1", None):
+            self.drain = True
+            print(f"sweep: {name}: finishing the running program, then stopping", file=sys.stderr, flush=True)
+        elif self.stop is None:
+            self.stop = interrupt.PENDING["signum"] = signum
+            print(f"sweep: {name} received: no further program starts (send it again to stop now)",
+                  file=sys.stderr, flush=True)
+        else:
+            print(f"sweep: {name} again: stopping now", file=sys.stderr, flush=True)
+            os._exit(interrupt.exit_code(self.stop))
 
     def restore(self):
-        if self.previous is not None:
-            signal.signal(signal.SIGUSR1, self.previous)
-            self.previous = None
+        from goaljax import interrupt
+
+        for sig, h in self.previous.items():
+            signal.signal(sig, h)
+        self.previous = {}
+        interrupt.PENDING["signum"] = None
 
 
 def last_row(d: str) -> typing.Optional[dict]:

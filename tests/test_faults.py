@@ -207,6 +207,19 @@ def test_stop_requests_counts_a_signal_and_restores_the_handlers():
     assert signal.getsignal(signal.SIGTERM) is before
 
 
+@pytest.mark.timeout(30)
+def test_a_stop_pending_from_a_loop_of_runs_is_the_runs_first_signal(monkeypatch):
+    """A signal a sweep received while no run had its handler installed (interrupt.PENDING)
+    makes the next run stop after its first chunk: requested on entry, and a second
+    signal is then the one that ends the process."""
+    monkeypatch.setitem(interrupt.PENDING, "signum", signal.SIGINT)
+    with interrupt.StopRequests() as s:
+        assert s.requested and s.signum == signal.SIGINT and s.count == 1
+    monkeypatch.setitem(interrupt.PENDING, "signum", None)
+    with interrupt.StopRequests() as s:
+        assert not s.requested
+
+
 @pytest.mark.timeout(600)
 def test_forced_simulation_resets_are_counted_and_stop_the_run(tmp_path, capsys, monkeypatch):
     """The first simulation of every physics step gets a huge applied force on its first

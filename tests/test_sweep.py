@@ -645,6 +645,35 @@ def test_sigusr1_lets_the_running_program_end_and_starts_no_other(tmp_path, caps
 
 
 @pytest.mark.timeout(60)
+def test_sigint_between_programs_stops_the_sweep_before_the_next(tmp_path, capsys, monkeypatch):
+    """A SIGINT that reaches the sweep outside a run (here: the stand-in trainer installs
+    no handler) is not lost, even where the shell started it ignoring SIGINT: no program
+    starts after it, the exit code is 130, the handlers and the pending stop are reset."""
+    from goaljax import interrupt
+
+    ran = []
+    fake = one_seed_trainer(ran)
+
+    def interrupted_after_the_first(argv):
+        code = fake(argv)
+        if len(ran) == 1:
+            os.kill(os.getpid(), signal.SIGINT)
+        return code
+
+    monkeypatch.setattr(train, "main", interrupted_after_the_first)
+    spec, out = write(tmp_path, "split_seeds = true\n" + BASE), str(tmp_path / "out")
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # as a background job of a shell gets it
+    try:
+        assert sweep.main([spec, "--out", out]) == 130
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN and interrupt.PENDING["signum"] is None
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    err = capsys.readouterr().err
+    assert len(ran) == 1 and "sweep stopped by SIGINT between programs; 1 left" in err, err
+    assert sweep.main([spec, "--out", out]) == 0 and len(ran) == 2
+
+
+@pytest.mark.timeout(60)
 def test_settings_a_cell_does_not_read_are_not_compared():
     """Reuse and the done check compare what a cell reads: not the demo sections for
     DDPG+HER, not query_spread but under the paced rule, and not the Q-filter's form
