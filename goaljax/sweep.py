@@ -67,9 +67,10 @@ seconds (``--untimed_minutes M`` is the pace assumed while none has been timed);
 ``--status`` says how many programs are done, running and left, and how long the
 trained ones took. ``kill -USR1`` a worker to let it finish the program it runs and
 start no other; SIGINT/SIGTERM stop the running program at its next checkpoint and the
-sweep with it (between programs: before the next; ``SweepSignals``). ``--only flag=value[,flag=value...]`` (repeatable: any of them) runs
-only the cells whose flags have those values (``task=`` names a task), so that the cells
-one choice still open does not touch can run first; the table still has every cell.
+sweep with it (between programs: before the next; ``SweepSignals``).
+``--only flag=value[,flag=value...]`` (repeatable: any of them) runs only the cells whose
+flags have those values (``task=`` names a task), so that the cells one choice still
+open does not touch can run first; the table still has every cell.
 
 Several workers can share one sweep: run the same command in two shells on one host
 (``flock`` across machines depends on the file system). Each worker takes the programs
