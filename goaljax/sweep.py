@@ -122,7 +122,7 @@ import time
 import tomllib
 import typing
 
-from goaljax import rundir
+from goaljax import interrupt, rundir
 from goaljax.cli import SECTIONS, field_kind
 from goaljax.config import BATCHABLE, WHOLE, ConfigError
 
@@ -627,14 +627,15 @@ def compared_settings(new: dict, ignored: dict):
     Q-filter's margin is 0 or off and no grid varies it (the two forms differ only in the
     sign of eta|Q|: DDPG+Demo's and goalGAIL's default eta 0 keeps the same rows)."""
     from goaljax.algos import needs_demonstrator
-    from goaljax.config import number_or_off
+    from goaljax.config import number_or_off, parse_grid
 
     skip = () if needs_demonstrator(new["run"]["algo"]) else ("goal", "baselines")
     unread = set()
     g = new.get("goal", {})
     if g.get("query_rule") != "paced":
         unread.add(("goal", "query_spread"))
-    if not number_or_off(g.get("q_filter_eta"), "q_filter_eta") and "q_filter_eta" not in (new["run"].get("grid") or ""):
+    gridded = {name for name, _ in parse_grid(new["run"].get("grid"))}
+    if not number_or_off(g.get("q_filter_eta"), "q_filter_eta") and "q_filter_eta" not in gridded:
         unread.add(("goal", "q_filter_form"))
     for sec, fields in new.items():
         if sec not in skip:
@@ -971,12 +972,10 @@ def main(argv=None) -> int:
         for i, s in enumerate([] if a.table_only else todo):
             seed = "" if s.seed is None else f" seed {s.seed}"
             if sigs.stop is not None:
-                from goaljax.interrupt import exit_code
-
                 write_outputs(spec, out)
                 print(f"sweep stopped by {signal.Signals(sigs.stop).name} between programs; {len(todo) - i} left: "
                       "run the same command again to go on", file=sys.stderr, flush=True)
-                return exit_code(sigs.stop)
+                return interrupt.exit_code(sigs.stop)
             if sigs.drain:
                 print(f"sweep: stopped on SIGUSR1 between programs; {len(todo) - i} left for another run of "
                       "the same command", file=sys.stderr, flush=True)
@@ -1063,8 +1062,6 @@ class SweepSignals:
                 self.previous[sig] = signal.signal(sig, self.note)
 
     def note(self, signum, frame):
-        from goaljax import interrupt
-
         name = signal.Signals(signum).name
         if signum == getattr(signal, "SIGUSR1", None):
             self.drain = True
@@ -1078,8 +1075,6 @@ class SweepSignals:
             os._exit(interrupt.exit_code(self.stop))
 
     def restore(self):
-        from goaljax import interrupt
-
         for sig, h in self.previous.items():
             signal.signal(sig, h)
         self.previous = {}
