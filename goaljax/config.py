@@ -199,7 +199,10 @@ class GoalConfig:
 class BaselinesConfig:
     """goalGAIL's and DQfD's own settings (their demos: --num_demos, --demo_batch, --expert)."""
 
-    gail_weight: float = _f(0.1, "goalgail: r = r_env + gail_weight * (the discriminator's reward) (their 0.1)")
+    gail_weight: float = _f(0.1, "goalgail: r = gail_env_weight * r_env + gail_weight * (the discriminator's reward) "
+                                 "(their 0.1)")
+    gail_env_weight: float = _f(1.0, "goalgail: the env reward's weight in r (their goal_weight; their Pick & Place "
+                                     "gail_her runs: 0, with early termination)")
     gail_reward: str = _f("negative", "goalgail: the discriminator's reward on its logit D: negative log sigmoid(D) "
                                       "(their Pick & Place), gail -log(1 - sigmoid(D)), airl D, normalized sigmoid(D)")
     gail_input: str = _f("next_obs", "goalgail: what the discriminator sees beside (o, g): next_obs (o', their "
@@ -467,8 +470,8 @@ def validate_baselines(cfg: Config) -> None:
     check_positive(positive)
     if cfg.run.algo in ("goalgail", "dqfd") and cfg.goal.demo_in_batch is False:
         raise ConfigError(f"--no-demo_in_batch is ddpg_demo's option; --algo {cfg.run.algo} always replays its demos")
-    nonneg = {"gail_weight": b.gail_weight, "disc_updates": b.disc_updates, "disc_noise": b.disc_noise,
-              "grad_penalty": b.grad_penalty, "nstep_weight": b.nstep_weight,
+    nonneg = {"gail_weight": b.gail_weight, "gail_env_weight": b.gail_env_weight, "disc_updates": b.disc_updates,
+              "disc_noise": b.disc_noise, "grad_penalty": b.grad_penalty, "nstep_weight": b.nstep_weight,
               "supervised_weight": b.supervised_weight, "l2_weight": b.l2_weight,
               "pretrain_updates": b.pretrain_updates, "per_alpha": b.per_alpha, "per_eps": b.per_eps,
               "per_demo_eps": b.per_demo_eps}

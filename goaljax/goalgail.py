@@ -11,7 +11,8 @@ their public implementation (dingyiming0427/goalgail: ``sandbox/algos/gail/gail.
   −log σ(D_real) − log(1 − σ(D_fake)) plus 10 × the gradient penalty
   mean (‖∇ₓD(x)‖ − 1)² on x = α·fake + (1−α)·real, α ~ U(0, 1) per row;
 * both sides' goals HER-relabeled (``future``; their ``relabel_expert``);
-* the agent's reward after relabeling r = r_env + 0.1 · clip(D-reward), D-reward one of
+* the agent's reward after relabeling r = r_env + 0.1 · clip(D-reward) (the env reward's
+  weight is ``--gail_env_weight``, their goal_weight), D-reward one of
   log σ(D) (``negative``, their Pick & Place choice), −log(1 − σ(D)), D or σ(D); the TD
   targets clipped to the range those rewards give the returns (their clip was only the
   upper 1/(1−γ); with r ≤ 0 ours is tighter and equal where it binds);
@@ -21,8 +22,9 @@ their public implementation (dingyiming0427/goalgail: ``sandbox/algos/gail/gail.
   behaviour-cloning term on the demo rows (their ``her_bc`` mode).
 
 Where we differ: D sees the inputs normalized by the agent's running normalizers (theirs
-saw raw observations); the env reward stays in (their Pick & Place ``gail_her`` runs set
-its weight to 0 and relied on early termination, which our envs do not have); no
+saw raw observations); the env reward keeps weight 1 by default (their Pick & Place
+``gail_her`` runs set it to 0, ``--gail_env_weight 0``, and relied on early termination,
+which our envs do not have); no
 terminal bootstrapping cut; exploration is HER's (0.3 random, 0.2 noise; theirs 0.3,
 0.15); the demos are the shipped expert's episodes toward fresh goals, like DDPG+Demo's.
 """
@@ -88,6 +90,15 @@ def gail_reward(logit, form: str):
     raise ValueError(f"unknown gail_reward {form!r}")
 
 
+def shaped_reward(r_env, logit, form: str, clip, weight: float, env_weight: float):
+    """The agent's reward env_weight · r_env + weight · clip(D-reward(logit)) (``clip``
+    None: unclipped)."""
+    dr = gail_reward(logit, form)
+    if clip is not None:
+        dr = jnp.clip(dr, -clip, clip)
+    return env_weight * r_env + weight * dr
+
+
 def reward_range(form: str, clip) -> tuple[float, float]:
     """The (lo, hi) the reward ``form`` can take, after clipping to ±``clip`` (None: none)."""
     lo, hi = {"negative": (math.log(LOG_EPS), 0.0), "gail": (0.0, -math.log(LOG_EPS)),
@@ -97,10 +108,11 @@ def reward_range(form: str, clip) -> tuple[float, float]:
     return lo, hi
 
 
-def target_range(form: str, clip, weight: float, gamma: float) -> tuple[float, float]:
-    """The returns' range for r = r_env + weight · D-reward, r_env ∈ [−1, 0]: TD targets are clipped to it."""
+def target_range(form: str, clip, weight: float, env_weight: float, gamma: float) -> tuple[float, float]:
+    """The returns' range for r = env_weight · r_env + weight · D-reward, r_env ∈ [−1, 0]:
+    TD targets are clipped to it."""
     lo, hi = reward_range(form, clip)
-    r_lo, r_hi = -1.0 + weight * lo, weight * hi
+    r_lo, r_hi = -env_weight + weight * lo, weight * hi
     return r_lo / (1.0 - gamma), r_hi / (1.0 - gamma)
 
 
@@ -151,19 +163,17 @@ class GAILTrainer(DemoTrainer):
         return jnp.concatenate([no, ng, third], -1)
 
     def reward(self, c: GAILCarry, tr: replay.Transition):
-        """r_env + gail_weight · clip(D-reward) of each transition (the current D, frozen)."""
+        """gail_env_weight · r_env + gail_weight · clip(D-reward) of each transition (the current D, frozen)."""
         logit = self.disc.apply(c.disc, self.disc_inputs(c.base, tr))
-        dr = gail_reward(logit, self.bc.gail_reward)
-        if self.clip is not None:
-            dr = jnp.clip(dr, -self.clip, self.clip)
-        return tr.r + self.bc.gail_weight * jax.lax.stop_gradient(dr)
+        return shaped_reward(tr.r, jax.lax.stop_gradient(logit), self.bc.gail_reward, self.clip,
+                             self.bc.gail_weight, self.bc.gail_env_weight)
 
     def update(self, c: GAILCarry, key):
         tr, b, gc = self.base, c.base, self.gc
         eta = knob(b, "q_filter_eta", self.eta)
         aux_fn = lambda p, k, batch, rows: {"critic": p.critic, "demo_rows": rows, "u_demo": batch.u[rows], "eta": eta}
         demo_fn = lambda k: replay.sample(as_replay(c.omega), k, gc.demo_batch, tr.future_p, tr.env.compute_reward)
-        clip = target_range(self.bc.gail_reward, self.clip, self.bc.gail_weight, tr.gamma)
+        clip = target_range(self.bc.gail_reward, self.clip, self.bc.gail_weight, self.bc.gail_env_weight, tr.gamma)
         b, losses = tr.update(b, key, aux_fn=aux_fn, extra_actor_loss=self.extra_loss if self.bc.gail_bc else None,
                               demo_fn=demo_fn, n_demo=gc.demo_batch,
                               batch_fn=lambda batch: batch._replace(r=self.reward(c, batch)), target_clip=clip)

@@ -13,7 +13,7 @@ import pytest
 
 from goaljax import train
 from goaljax.dqfd import is_weights, nstep_row, per_sample
-from goaljax.goalgail import Discriminator, gan_loss, gail_reward, gradient_penalty, target_range
+from goaljax.goalgail import Discriminator, gan_loss, gail_reward, gradient_penalty, shaped_reward, target_range
 from goaljax.replay import Episodes
 
 
@@ -60,9 +60,24 @@ def test_gail_reward_on_hand_computed_logits():
     np.testing.assert_allclose(gail_reward(z, "normalized"), [0.5, 0.75], rtol=1e-6)
     assert float(gail_reward(jnp.asarray(-100.0), "negative")) == pytest.approx(math.log(1e-8), rel=1e-6)
     # TD-target range for r = r_env + 0.1 D-reward, gamma = 0.98: negative log sigmoid in [log 1e-8, 0]
-    lo, hi = target_range("negative", None, 0.1, 0.98)
+    lo, hi = target_range("negative", None, 0.1, 1.0, 0.98)
     assert lo == pytest.approx((-1 + 0.1 * math.log(1e-8)) / 0.02) and hi == 0.0
-    assert target_range("airl", 2.0, 0.1, 0.98) == pytest.approx(((-1 - 0.2) / 0.02, 0.2 / 0.02))
+    assert target_range("airl", 2.0, 0.1, 1.0, 0.98) == pytest.approx(((-1 - 0.2) / 0.02, 0.2 / 0.02))
+    # without the env reward (--gail_env_weight 0, their gail_her): only D's share is left
+    assert target_range("negative", None, 0.1, 0.0, 0.98) == pytest.approx((0.1 * math.log(1e-8) / 0.02, 0.0))
+
+
+def test_shaped_reward_weighs_the_env_reward_and_the_clipped_discriminator_reward():
+    r_env = jnp.asarray([-1.0, 0.0, -1.0])
+    z = jnp.asarray([0.0, math.log(3.0), 10.0])  # airl: D itself
+    np.testing.assert_allclose(shaped_reward(r_env, z, "airl", None, 0.1, 1.0), [-1.0, 0.1 * math.log(3.0), 0.0],
+                               rtol=1e-6, atol=1e-6)
+    # clipped to +-2 before weighing; the env reward at half weight
+    np.testing.assert_allclose(shaped_reward(r_env, z, "airl", 2.0, 0.1, 0.5), [-0.5, 0.1 * math.log(3.0), -0.3],
+                               rtol=1e-6)
+    # their gail_her: the discriminator's reward alone
+    np.testing.assert_allclose(shaped_reward(r_env, z, "negative", None, 0.1, 0.0), 0.1 * gail_reward(z, "negative"),
+                               rtol=1e-6)
 
 
 def _episode():
