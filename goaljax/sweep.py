@@ -965,6 +965,10 @@ def main(argv=None) -> int:
         for s in chosen:
             print(f"  {s.action:6s} {s.key}: python -m goaljax.train {' '.join(s.argv)}")
         return 0
+    if not a.table_only and todo:
+        from goaljax import train
+
+        train.preload()  # one version of the code for every program of this process, whatever is edited meanwhile
     failed, took, elsewhere = [], [], []  # took: wall seconds of each program trained in this sitting
     trained, no_time = 0, 0
     sigs = SweepSignals()

@@ -261,6 +261,36 @@ def source_version() -> dict:
             "goaljax_modified": None if status is None else bool(status)}
 
 
+# what preload leaves out: the brax adapter, which only brax users load (it imports brax, ~3 s),
+# and the MJX backend, imported by the first run that picks MJX (mujoco.mjx prints warnings
+# when imported on a machine without warp)
+NOT_PRELOADED = ("goaljax.envs.brax_adapter", "goaljax.envs.physics.mjx_backend")
+_SOURCE: dict = {}  # the source version preload fixed for the runs of this process
+
+
+def preload() -> dict:
+    """Import every code module of goaljax now, and fix the source version the runs of
+    this process record in their config.json. A process that runs many programs
+    (``goaljax.sweep``) then runs one version of the code from its start to its end:
+    without it, a module first imported after an edit would be the edited one beside the
+    others as they were (a mix that can fail, or silently compute something neither
+    version does), and runs would record a commit made after the code they ran. Returns
+    the version (``source_version``)."""
+    import importlib
+    import pkgutil
+
+    import goaljax
+    from goaljax import envs
+
+    for pkg in (goaljax, envs):
+        for m in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + "."):
+            if not m.name.startswith("goaljax.experts") and m.name not in NOT_PRELOADED:
+                importlib.import_module(m.name)
+    _SOURCE.clear()
+    _SOURCE.update(source_version())
+    return dict(_SOURCE)
+
+
 CPU_ISA = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512bw", "avx512vl", "avx512_bf16", "amx_tile", "asimd", "sve")
 
 
@@ -319,7 +349,7 @@ def _run(cfg: Config, res: _Open, hook=None) -> int:
     d = r.logdir
     thr = stop_threshold(r)
     meta = {"task": e.task, "physics": env.physics, "model": env.model, **package_versions(),
-            **source_version(), **machine(), "update_ratio": ratio}
+            **(_SOURCE or source_version()), **machine(), "update_ratio": ratio}
     snap_meta = {**meta, **policy_meta(cfg, env)}
     res.mngr = rundir.checkpoint_manager(d, keep=r.keep_checkpoints, create=True, clean=primary)
     sharding.barrier("goaljax-checkpoints-open")

@@ -292,3 +292,27 @@ def test_help_renders():
 
     text = build_parser().format_help()
     assert "--query_quantile" in text and "--goal_split" in text
+
+
+def test_preload_imports_all_the_code_and_fixes_the_version_runs_record(tmp_path, monkeypatch):
+    """A sweep runs many programs in one process: after ``preload`` every code module is
+    loaded (none is first imported later, after an edit), and the runs record the version
+    fixed then, not a commit made since."""
+    import sys
+
+    from goaljax import train
+
+    version = train.preload()
+    assert set(version) == {"goaljax", "goaljax_commit", "goaljax_modified"}
+    modules = set()
+    for folder, package in (("goaljax", "goaljax"), ("envs", "goaljax.envs"), ("envs/physics", "goaljax.envs.physics")):
+        modules |= {f"{package}.{f[:-3]}" for f in os.listdir(os.path.join(ROOT, folder))
+                    if f.endswith(".py") and f != "__init__.py"}
+    assert "goaljax.goalgail" in modules and "goaljax.envs.physics.native" in modules
+    assert not (modules - set(train.NOT_PRELOADED)) - set(sys.modules)
+    monkeypatch.setitem(train._SOURCE, "goaljax_commit", "f" * 40)  # as if HEAD had moved since
+    d = str(tmp_path / "r")
+    assert train.main(["--task", "point2d", "--algo", "her", "--num_envs", "4", "--eval_every", "1",
+                       "--eval_episodes", "8", "--buffer_episodes", "50", "--hidden", "16",
+                       "--total_env_steps", "200", "--logdir", d]) == 0
+    assert json.load(open(os.path.join(d, "config.json")))["resolved"]["goaljax_commit"] == "f" * 40
