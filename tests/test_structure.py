@@ -302,8 +302,9 @@ def test_preload_imports_all_the_code_and_fixes_the_version_runs_record(tmp_path
 
     from goaljax import train
 
+    monkeypatch.setattr(train, "_SOURCE", {})  # this process's own is left as it was
     version = train.preload()
-    assert set(version) == {"goaljax", "goaljax_commit", "goaljax_modified"}
+    assert version == train._SOURCE and set(version) == {"goaljax", "goaljax_commit", "goaljax_modified"}
     modules = set()
     for folder, package in (("goaljax", "goaljax"), ("envs", "goaljax.envs"), ("envs/physics", "goaljax.envs.physics")):
         modules |= {f"{package}.{f[:-3]}" for f in os.listdir(os.path.join(ROOT, folder))
