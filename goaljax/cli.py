@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import typing
 
 from goaljax.config import BaselinesConfig, Config, DDPGConfig, EnvConfig, GoalConfig, RunConfig
@@ -13,9 +14,15 @@ SECTIONS = (("env", EnvConfig), ("ddpg", DDPGConfig), ("run", RunConfig), ("goal
             ("baselines", BaselinesConfig))
 
 
+@functools.cache
+def _hints(cls) -> dict:
+    # resolving the string annotations is slow (a sweep's plan parses hundreds of argvs)
+    return typing.get_type_hints(cls)
+
+
 def field_kind(cls, f) -> type:
     """The value type of config field ``f`` of ``cls`` (int, float, str or bool; Optional unwrapped)."""
-    t = typing.get_type_hints(cls)[f.name]
+    t = _hints(cls)[f.name]
     base = [a for a in typing.get_args(t) if a is not type(None)]
     return base[0] if base else t
 
